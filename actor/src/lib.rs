@@ -1,0 +1,4 @@
+//! `himaq-actor`: the actor process and the MuJoCo Adroit environments it steps.
+
+pub mod assets;
+pub mod mujoco;

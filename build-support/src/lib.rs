@@ -1,0 +1,65 @@
+//! Helpers for the build scripts of the crates that link libtorch or MuJoCo.
+//!
+//! `scripts/setup.sh` installs the native libraries into a cache outside the
+//! repository and links it as `.himaq-deps`; `.cargo/config.toml` turns that link
+//! into the `LIBTORCH`, `HIMAQ_MUJOCO_DIR` and `HIMAQ_ASSETS_DIR` variables seen
+//! here. Neither torch-sys nor a plain `-l` records where a library lives, so
+//! every binary and test gets an rpath to the resolved (canonical) folders: they
+//! then run with no variable set, from any working directory.
+
+use std::path::{Path, PathBuf};
+
+/// Where set-up installs things, as the build sees it.
+pub struct NativeDeps {
+    pub libtorch_lib: PathBuf,
+    pub mujoco_dir: PathBuf,
+    pub assets_dir: PathBuf,
+}
+
+impl NativeDeps {
+    /// Reads the locations from the environment; panics (the build's only way to
+    /// report) with the set-up command to run when one is missing.
+    pub fn from_env() -> Self {
+        let libtorch = required_dir("LIBTORCH");
+        Self {
+            libtorch_lib: libtorch.join("lib"),
+            mujoco_dir: required_dir("HIMAQ_MUJOCO_DIR"),
+            assets_dir: required_dir("HIMAQ_ASSETS_DIR"),
+        }
+    }
+
+    /// Embeds rpaths to libtorch and MuJoCo into this package's binaries, tests,
+    /// examples and benches.
+    pub fn emit_rpaths(&self) {
+        for dir in [&self.libtorch_lib, &self.mujoco_dir.join("lib")] {
+            println!("cargo:rustc-link-arg=-Wl,-rpath,{}", dir.display());
+        }
+    }
+
+    /// Links libmujoco (only the crate holding the FFI calls this; the link
+    /// propagates to everything that depends on it).
+    pub fn link_mujoco(&self) {
+        println!(
+            "cargo:rustc-link-search=native={}",
+            self.mujoco_dir.join("lib").display()
+        );
+        println!("cargo:rustc-link-lib=dylib=mujoco");
+    }
+}
+
+fn required_dir(var: &str) -> PathBuf {
+    println!("cargo:rerun-if-env-changed={var}");
+    let value = std::env::var_os(var).unwrap_or_else(|| {
+        panic!("{var} is not set: run scripts/setup.sh, which installs the native libraries and links them for .cargo/config.toml")
+    });
+    canonical(Path::new(&value), var)
+}
+
+fn canonical(path: &Path, var: &str) -> PathBuf {
+    path.canonicalize().unwrap_or_else(|err| {
+        panic!(
+            "{var}={} does not exist ({err}): run scripts/setup.sh",
+            path.display()
+        )
+    })
+}

@@ -1,0 +1,3 @@
+fn main() {
+    himaq_build::NativeDeps::from_env().emit_rpaths();
+}

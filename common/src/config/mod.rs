@@ -1,0 +1,151 @@
+//! Typed run configuration.
+//!
+//! Each run kind ([`PretrainConfig`], [`TrainConfig`]) is a struct of sections with
+//! the paper's defaults. A run's configuration is resolved in three layers: the
+//! defaults, an optional TOML file, then `--set KEY=VALUE` overrides (dotted keys,
+//! e.g. `codebook.k=32`); the result is validated before anything starts, and every
+//! run writes it into its run folder as `config.toml`.
+//!
+//! ```
+//! use himaq_common::config::{self, PretrainConfig};
+//!
+//! let cfg: PretrainConfig = config::resolve(None, &["codebook.k=32".into()]).unwrap();
+//! assert_eq!(cfg.codebook.k, 32);
+//! assert!(config::resolve::<PretrainConfig>(None, &["codebook.k=0".into()]).is_err());
+//! ```
+
+mod overrides;
+mod sections;
+mod validate;
+
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+
+pub use sections::*;
+
+/// A kind of run with its own configuration file.
+pub trait RunKind: Serialize + DeserializeOwned + Default {
+    /// The name used by `himaq config show --kind NAME`.
+    const NAME: &'static str;
+
+    /// Checks every value against its allowed range.
+    fn validate(&self) -> Result<(), ConfigError>;
+}
+
+/// Configuration of `himaq pretrain`: learning the codebooks from demonstrations.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PretrainConfig {
+    pub run: RunSection,
+    pub data: DataSection,
+    pub codebook: CodebookSection,
+    pub log: LogSection,
+}
+
+impl RunKind for PretrainConfig {
+    const NAME: &'static str = "pretrain";
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        self.run.validate()?;
+        self.data.validate()?;
+        self.codebook.validate()?;
+        self.log.validate()
+    }
+}
+
+/// Configuration of `himaq train`: online RL over the codebooks' subaction codes.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    pub run: RunSection,
+    pub data: DataSection,
+    /// The codebooks to pretrain first when `train.pretrained` is not given.
+    pub codebook: CodebookSection,
+    pub train: TrainSection,
+    pub runtime: RuntimeSection,
+    pub log: LogSection,
+}
+
+impl RunKind for TrainConfig {
+    const NAME: &'static str = "train";
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        self.run.validate()?;
+        self.data.validate()?;
+        self.codebook.validate()?;
+        self.train.validate()?;
+        self.runtime.validate()?;
+        self.log.validate()
+    }
+}
+
+/// Why a configuration could not be resolved. Each variant names the file or key.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read config file {path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("config file {path} is not valid TOML: {message}")]
+    Parse { path: PathBuf, message: String },
+    #[error("override `{0}` is not of the form KEY=VALUE (example: --set codebook.k=16)")]
+    MalformedOverride(String),
+    #[error("override `{key}`: `{prefix}` holds a value, not a table of keys")]
+    NotATable { key: String, prefix: String },
+    #[error("`{key}`: {message}")]
+    Invalid { key: String, message: String },
+    #[error("`{key}` = {value} is out of range: allowed {allowed}")]
+    OutOfRange {
+        key: String,
+        value: String,
+        allowed: String,
+    },
+}
+
+/// Resolves defaults, then `file`, then `overrides`, and validates the result.
+pub fn resolve<C: RunKind>(file: Option<&Path>, overrides: &[String]) -> Result<C, ConfigError> {
+    let mut table = match file {
+        Some(path) => read_table(path)?,
+        None => toml::Table::new(),
+    };
+    for item in overrides {
+        overrides::apply(&mut table, item)?;
+    }
+    let config: C = serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(|err| {
+        let key = err.path().to_string();
+        ConfigError::Invalid {
+            key: if key == "." {
+                "(top level)".into()
+            } else {
+                key
+            },
+            message: err.into_inner().to_string(),
+        }
+    })?;
+    config.validate()?;
+    Ok(config)
+}
+
+/// The resolved configuration as TOML, the form written into run folders.
+pub fn to_toml<C: RunKind>(config: &C) -> String {
+    toml::to_string_pretty(config).expect("configuration serialises to TOML")
+}
+
+fn read_table(path: &Path) -> Result<toml::Table, ConfigError> {
+    let text = fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    text.parse::<toml::Table>()
+        .map_err(|err| ConfigError::Parse {
+            path: path.to_path_buf(),
+            message: err.to_string(),
+        })
+}
+
+#[cfg(test)]
+mod tests;

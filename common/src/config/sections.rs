@@ -1,0 +1,365 @@
+//! The sections a run configuration is made of, with the paper's defaults.
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+use super::validate::{in_range, open_interval, positive};
+use super::ConfigError;
+use crate::task::Task;
+
+/// What is run, on which seed and device, and where its folder goes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RunSection {
+    pub task: Task,
+    /// The run seed; MAQ and HiMAQ report seeds 1, 10 and 100.
+    pub seed: u64,
+    /// The run folder; default `runs/<task>-<algo>-l<levels>-s<seed>-<time>/`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub out: Option<PathBuf>,
+    pub device: DeviceChoice,
+    /// libtorch intra-op threads per process; 0 keeps libtorch's default.
+    pub torch_threads: usize,
+}
+
+impl Default for RunSection {
+    fn default() -> Self {
+        Self {
+            task: Task::Door,
+            seed: 1,
+            out: None,
+            device: DeviceChoice::Cpu,
+            torch_threads: 0,
+        }
+    }
+}
+
+impl RunSection {
+    pub(super) fn validate(&self) -> Result<(), ConfigError> {
+        in_range("run.torch_threads", self.torch_threads, 0, 1024)
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DeviceChoice {
+    Cpu,
+    /// The first CUDA device; an error at start-up when there is none.
+    Cuda,
+    /// CUDA when available, else CPU.
+    Auto,
+}
+
+/// Where demonstrations and models are found, and how demos are split and windowed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DataSection {
+    /// A demo file, or a folder holding files named by task. Else `HIMAQ_DEMOS`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub demos: Option<PathBuf>,
+    /// The Adroit models folder. Else `HIMAQ_ASSETS`, else the set-up cache.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub assets: Option<PathBuf>,
+    /// Fraction of trajectories in the train split (the rest is the test split).
+    pub train_fraction: f64,
+    /// MAQ's windows that run across episode boundaries (off: windows stay inside one).
+    pub cross_episode_windows: bool,
+}
+
+impl Default for DataSection {
+    fn default() -> Self {
+        Self {
+            demos: None,
+            assets: None,
+            train_fraction: 0.9,
+            cross_episode_windows: false,
+        }
+    }
+}
+
+impl DataSection {
+    pub(super) fn validate(&self) -> Result<(), ConfigError> {
+        open_interval("data.train_fraction", self.train_fraction, 0.0, 1.0)
+    }
+}
+
+/// The macro-action VQ-VAE and its training (HiMAQ paper; MAQ's code for the rest).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CodebookSection {
+    /// 2: HiMAQ (subaction codebook Z over action codebook A); 1: MAQ.
+    pub levels: u8,
+    /// H, primitive actions per macro action.
+    pub horizon: usize,
+    /// K, action prototypes (codebook A; MAQ's single codebook).
+    pub k: usize,
+    /// Subaction prototypes per action prototype: |Z| = alpha * K.
+    pub alpha: usize,
+    pub latent_dim: usize,
+    pub hidden_dim: usize,
+    pub epochs: usize,
+    pub batch_size: usize,
+    pub learning_rate: f64,
+    /// The learning rate is multiplied by 1/(n+1) after every this many epochs.
+    pub lr_step_epochs: usize,
+    /// Dead-code reinitialisation period in epochs.
+    pub reinit_every_epochs: usize,
+    /// A subaction prototype used fewer times than this in a period is resampled.
+    pub reinit_min_uses_subaction: usize,
+    /// An action prototype used fewer times than this in a period is resampled.
+    pub reinit_min_uses_action: usize,
+    /// Weight of the commitment terms (0.25).
+    pub commitment_weight: f64,
+    /// Weight of the codebook terms (1.0).
+    pub codebook_weight: f64,
+    pub decoder_input: DecoderInput,
+    pub precision: Precision,
+}
+
+impl Default for CodebookSection {
+    fn default() -> Self {
+        Self {
+            levels: 2,
+            horizon: 9,
+            k: 16,
+            alpha: 4,
+            latent_dim: 256,
+            hidden_dim: 256,
+            epochs: 100,
+            batch_size: 32,
+            learning_rate: 3e-4,
+            lr_step_epochs: 20,
+            reinit_every_epochs: 5,
+            reinit_min_uses_subaction: 3,
+            reinit_min_uses_action: 1,
+            commitment_weight: 0.25,
+            codebook_weight: 1.0,
+            decoder_input: DecoderInput::Action,
+            precision: Precision::Float64,
+        }
+    }
+}
+
+impl CodebookSection {
+    pub(super) fn validate(&self) -> Result<(), ConfigError> {
+        in_range("codebook.levels", self.levels, 1, 2)?;
+        in_range("codebook.horizon", self.horizon, 1, 64)?;
+        in_range("codebook.k", self.k, 1, 4096)?;
+        in_range("codebook.alpha", self.alpha, 1, 64)?;
+        in_range("codebook.latent_dim", self.latent_dim, 1, 8192)?;
+        in_range("codebook.hidden_dim", self.hidden_dim, 1, 8192)?;
+        in_range("codebook.epochs", self.epochs, 1, 100_000)?;
+        in_range("codebook.batch_size", self.batch_size, 1, 1 << 20)?;
+        positive("codebook.learning_rate", self.learning_rate)?;
+        in_range("codebook.lr_step_epochs", self.lr_step_epochs, 1, 100_000)?;
+        in_range(
+            "codebook.reinit_every_epochs",
+            self.reinit_every_epochs,
+            1,
+            100_000,
+        )?;
+        positive("codebook.commitment_weight", self.commitment_weight)?;
+        positive("codebook.codebook_weight", self.codebook_weight)?;
+        if self.levels == 1 && self.decoder_input != DecoderInput::Action {
+            return Err(ConfigError::Invalid {
+                key: "codebook.decoder_input".into(),
+                message: "a single-level codebook (MAQ) has only `action` prototypes to decode"
+                    .into(),
+            });
+        }
+        Ok(())
+    }
+
+    /// Number of codes the policy chooses from: alpha*K for HiMAQ, K for MAQ.
+    pub fn policy_codes(&self) -> usize {
+        if self.levels == 2 {
+            self.alpha * self.k
+        } else {
+            self.k
+        }
+    }
+}
+
+/// What the decoder reads besides the state (the paper's ablation; `action` is best).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DecoderInput {
+    /// q^A, the action prototype.
+    Action,
+    /// q^Z, the subaction prototype.
+    Subaction,
+    /// Both, concatenated.
+    Both,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    Float32,
+    /// MAQ trains its VQ-VAE in float64.
+    Float64,
+}
+
+/// The online RL stage.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainSection {
+    pub algo: Algorithm,
+    /// Budget in macro decisions (MAQ counts these: 1e6).
+    pub macro_decisions: u64,
+    /// A pretraining run folder; when absent the codebooks are pretrained first.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub pretrained: Option<PathBuf>,
+    /// Discount per macro decision.
+    pub gamma: f64,
+    pub checkpoint_every_minutes: f64,
+    pub eval_every_decisions: u64,
+    pub eval_episodes: usize,
+}
+
+impl Default for TrainSection {
+    fn default() -> Self {
+        Self {
+            algo: Algorithm::Rlpd,
+            macro_decisions: 1_000_000,
+            pretrained: None,
+            gamma: 0.99,
+            checkpoint_every_minutes: 10.0,
+            eval_every_decisions: 50_000,
+            eval_episodes: 10,
+        }
+    }
+}
+
+impl TrainSection {
+    pub(super) fn validate(&self) -> Result<(), ConfigError> {
+        in_range(
+            "train.macro_decisions",
+            self.macro_decisions,
+            1,
+            1_000_000_000,
+        )?;
+        open_interval("train.gamma", self.gamma, 0.0, 1.0)?;
+        positive(
+            "train.checkpoint_every_minutes",
+            self.checkpoint_every_minutes,
+        )?;
+        in_range(
+            "train.eval_every_decisions",
+            self.eval_every_decisions,
+            1,
+            u64::MAX,
+        )?;
+        in_range("train.eval_episodes", self.eval_episodes, 0, 100_000)
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Algorithm {
+    /// Discrete SAC with symmetric sampling of online and human data (MAQ's "RLPD").
+    Rlpd,
+    /// Discrete SAC on online data only.
+    Sac,
+    /// Implicit Q-learning: offline on human data, then online fine-tuning.
+    Iql,
+}
+
+impl Algorithm {
+    pub fn name(self) -> &'static str {
+        match self {
+            Algorithm::Rlpd => "rlpd",
+            Algorithm::Sac => "sac",
+            Algorithm::Iql => "iql",
+        }
+    }
+}
+
+/// The actor processes and their supervision.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RuntimeSection {
+    /// Actor processes; 0 means one per core.
+    pub actors: usize,
+    /// Pin actor i to core i mod cores.
+    pub pin_cores: bool,
+    pub heartbeat_ms: u64,
+    /// An actor silent for this long is restarted.
+    pub heartbeat_timeout_ms: u64,
+    /// Weights are broadcast after every this many updates.
+    pub publish_weights_every: u64,
+}
+
+impl Default for RuntimeSection {
+    fn default() -> Self {
+        Self {
+            actors: 0,
+            pin_cores: false,
+            heartbeat_ms: 200,
+            heartbeat_timeout_ms: 5_000,
+            publish_weights_every: 100,
+        }
+    }
+}
+
+impl RuntimeSection {
+    pub(super) fn validate(&self) -> Result<(), ConfigError> {
+        in_range("runtime.actors", self.actors, 0, 256)?;
+        in_range("runtime.heartbeat_ms", self.heartbeat_ms, 10, 60_000)?;
+        in_range(
+            "runtime.heartbeat_timeout_ms",
+            self.heartbeat_timeout_ms,
+            2 * self.heartbeat_ms,
+            600_000,
+        )?;
+        in_range(
+            "runtime.publish_weights_every",
+            self.publish_weights_every,
+            1,
+            1_000_000,
+        )
+    }
+}
+
+/// Logs and metrics.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LogSection {
+    /// A tracing filter (`info`, `himaq_learner=debug,info`); `RUST_LOG` wins.
+    pub filter: String,
+    pub format: LogFormat,
+    /// Seconds between metrics lines and progress updates.
+    pub interval_s: f64,
+}
+
+impl Default for LogSection {
+    fn default() -> Self {
+        Self {
+            filter: "info".into(),
+            format: LogFormat::Human,
+            interval_s: 10.0,
+        }
+    }
+}
+
+impl LogSection {
+    pub(super) fn validate(&self) -> Result<(), ConfigError> {
+        tracing_subscriber::EnvFilter::try_new(&self.filter).map_err(|err| {
+            ConfigError::Invalid {
+                key: "log.filter".into(),
+                message: format!("not a tracing filter: {err}"),
+            }
+        })?;
+        positive("log.interval_s", self.interval_s)
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LogFormat {
+    /// Human-readable lines.
+    Human,
+    /// One JSON object per line.
+    Json,
+}

@@ -1,0 +1,121 @@
+use std::fs;
+
+use super::*;
+use crate::Task;
+
+#[test]
+fn defaults_are_the_papers() {
+    let cfg = TrainConfig::default();
+    assert_eq!(cfg.codebook.levels, 2);
+    assert_eq!(
+        (cfg.codebook.horizon, cfg.codebook.k, cfg.codebook.alpha),
+        (9, 16, 4)
+    );
+    assert_eq!(cfg.codebook.policy_codes(), 64);
+    assert_eq!(cfg.train.algo, Algorithm::Rlpd);
+    assert_eq!(cfg.run.task, Task::Door);
+    cfg.validate().unwrap();
+}
+
+#[test]
+fn toml_round_trip_is_exact() {
+    let mut cfg = TrainConfig::default();
+    cfg.data.demos = Some("/data/door.pickle".into());
+    let text = to_toml(&cfg);
+    let back: TrainConfig = toml::from_str(&text).unwrap();
+    assert_eq!(back, cfg);
+}
+
+#[test]
+fn overrides_apply_after_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("run.toml");
+    fs::write(
+        &file,
+        "[codebook]\nk = 8\nalpha = 2\n[run]\ntask = \"pen\"\n",
+    )
+    .unwrap();
+    let cfg: PretrainConfig =
+        resolve(Some(&file), &["codebook.k=32".into(), "run.seed=10".into()]).unwrap();
+    assert_eq!(cfg.codebook.k, 32);
+    assert_eq!(cfg.codebook.alpha, 2);
+    assert_eq!(cfg.run.task, Task::Pen);
+    assert_eq!(cfg.run.seed, 10);
+}
+
+#[test]
+fn unquoted_strings_and_floats_parse() {
+    let cfg: TrainConfig = resolve(
+        None,
+        &[
+            "run.task=relocate".into(),
+            "codebook.learning_rate=1e-3".into(),
+            "train.algo=iql".into(),
+        ],
+    )
+    .unwrap();
+    assert_eq!(cfg.run.task, Task::Relocate);
+    assert_eq!(cfg.codebook.learning_rate, 1e-3);
+    assert_eq!(cfg.train.algo, Algorithm::Iql);
+}
+
+#[test]
+fn out_of_range_names_key_and_range() {
+    let err = resolve::<PretrainConfig>(None, &["codebook.levels=3".into()]).unwrap_err();
+    let text = err.to_string();
+    assert!(
+        text.contains("codebook.levels") && text.contains("1 to 2"),
+        "{text}"
+    );
+
+    let err = resolve::<PretrainConfig>(None, &["codebook.learning_rate=nan".into()]).unwrap_err();
+    assert!(err.to_string().contains("codebook.learning_rate"), "{err}");
+}
+
+#[test]
+fn unknown_key_and_wrong_type_name_the_key() {
+    let err = resolve::<PretrainConfig>(None, &["codebook.kk=3".into()]).unwrap_err();
+    assert!(err.to_string().contains("kk"), "{err}");
+    let err = resolve::<PretrainConfig>(None, &["codebook.k=many".into()]).unwrap_err();
+    assert!(err.to_string().contains("codebook.k"), "{err}");
+    let err = resolve::<PretrainConfig>(None, &["run.task=drawer".into()]).unwrap_err();
+    assert!(err.to_string().contains("run.task"), "{err}");
+}
+
+#[test]
+fn malformed_overrides_are_refused() {
+    for bad in ["codebook.k", "=3", "codebook..k=3"] {
+        assert!(matches!(
+            resolve::<PretrainConfig>(None, &[bad.into()]),
+            Err(ConfigError::MalformedOverride(_))
+        ));
+    }
+    assert!(matches!(
+        resolve::<PretrainConfig>(None, &["codebook.k=3".into(), "codebook.k.x=3".into()]),
+        Err(ConfigError::NotATable { .. })
+    ));
+    // A key below a value that is not a table in the schema is a type error on that key.
+    let err = resolve::<PretrainConfig>(None, &["codebook.k.x=3".into()]).unwrap_err();
+    assert!(err.to_string().contains("codebook.k"), "{err}");
+}
+
+#[test]
+fn bad_files_name_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("absent.toml");
+    let err = resolve::<PretrainConfig>(Some(&missing), &[]).unwrap_err();
+    assert!(err.to_string().contains("absent.toml"), "{err}");
+    let broken = dir.path().join("broken.toml");
+    fs::write(&broken, "[codebook\nk = 1").unwrap();
+    let err = resolve::<PretrainConfig>(Some(&broken), &[]).unwrap_err();
+    assert!(matches!(err, ConfigError::Parse { .. }), "{err}");
+}
+
+#[test]
+fn shipped_config_files_hold_the_defaults() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+    let pretrain: PretrainConfig = resolve(Some(&root.join("pretrain.toml")), &[]).unwrap();
+    assert_eq!(pretrain, PretrainConfig::default());
+    let train: TrainConfig = resolve(Some(&root.join("train.toml")), &[]).unwrap();
+    assert_eq!(train, TrainConfig::default());
+}

@@ -1,0 +1,104 @@
+//! The four Adroit dexterous-manipulation tasks and the facts about each that
+//! every process needs (dimensions, time limits, the success rule).
+
+use std::fmt;
+use std::str::FromStr;
+
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Task {
+    Door,
+    Hammer,
+    Pen,
+    Relocate,
+}
+
+impl Task {
+    pub const ALL: [Task; 4] = [Task::Door, Task::Hammer, Task::Pen, Task::Relocate];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Task::Door => "door",
+            Task::Hammer => "hammer",
+            Task::Pen => "pen",
+            Task::Relocate => "relocate",
+        }
+    }
+
+    /// Length of the observation vector (D4RL's `-v1` observation).
+    pub fn obs_dim(self) -> usize {
+        match self {
+            Task::Door => 39,
+            Task::Hammer => 46,
+            Task::Pen => 45,
+            Task::Relocate => 39,
+        }
+    }
+
+    /// Number of actuators, i.e. the primitive action dimension.
+    pub fn act_dim(self) -> usize {
+        match self {
+            Task::Door => 28,
+            Task::Hammer => 26,
+            Task::Pen => 24,
+            Task::Relocate => 30,
+        }
+    }
+
+    /// Time limit in env steps (D4RL registration).
+    pub fn max_episode_steps(self) -> usize {
+        match self {
+            Task::Pen => 100,
+            _ => 200,
+        }
+    }
+
+    /// D4RL's episode-level success: `goal_achieved` on more than this many steps.
+    pub fn success_min_goal_steps(self) -> usize {
+        match self {
+            Task::Pen => 20,
+            _ => 25,
+        }
+    }
+
+    /// File name of the MJCF model inside the Adroit assets folder.
+    pub fn model_file(self) -> String {
+        format!("adroit_{}.xml", self.name())
+    }
+}
+
+impl fmt::Display for Task {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+#[error("unknown task `{0}`: expected one of door, hammer, pen, relocate")]
+pub struct UnknownTask(pub String);
+
+impl FromStr for Task {
+    type Err = UnknownTask;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Task::ALL
+            .into_iter()
+            .find(|task| task.name() == s)
+            .ok_or_else(|| UnknownTask(s.to_string()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_round_trip() {
+        for task in Task::ALL {
+            assert_eq!(task.name().parse::<Task>().unwrap(), task);
+        }
+        assert!("drawer".parse::<Task>().is_err());
+    }
+}

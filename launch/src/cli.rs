@@ -1,0 +1,100 @@
+//! The command-line interface (`../shared/spec/cli.md` is the contract).
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use himaq_common::config::{LogFormat, LogSection};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "himaq",
+    version,
+    about = "HiMAQ: human-like RL agents through hierarchical macro-action codebooks, on the Adroit tasks",
+    after_help = "Examples:\n  himaq doctor\n  himaq config show --kind pretrain --set codebook.k=32"
+)]
+pub struct Cli {
+    /// Log filter (tracing syntax, e.g. `info` or `himaq_learner=debug`); RUST_LOG wins.
+    #[arg(long, global = true, default_value = "info")]
+    pub log: String,
+    /// Log line format.
+    #[arg(long, global = true, value_enum, default_value = "human")]
+    pub log_format: LogFormatArg,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+impl Cli {
+    pub fn log_section(&self) -> LogSection {
+        LogSection {
+            filter: self.log.clone(),
+            format: match self.log_format {
+                LogFormatArg::Human => LogFormat::Human,
+                LogFormatArg::Json => LogFormat::Json,
+            },
+            ..LogSection::default()
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum LogFormatArg {
+    Human,
+    Json,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Check libtorch, MuJoCo, the Adroit models, iceoryx2, /dev/shm and the demos.
+    #[command(
+        after_help = "Example:\n  himaq doctor --json\n\nExits non-zero when a check fails, naming the fix."
+    )]
+    Doctor(DoctorArgs),
+    /// Inspect the configuration.
+    #[command(subcommand)]
+    Config(ConfigCommand),
+}
+
+#[derive(Debug, Args)]
+pub struct DoctorArgs {
+    /// Print one JSON object instead of lines.
+    #[arg(long)]
+    pub json: bool,
+    /// Demo file or folder to look in (else HIMAQ_DEMOS, else ~/.local/share/himaq/demos).
+    #[arg(long)]
+    pub demos: Option<PathBuf>,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum ConfigCommand {
+    /// Print the resolved configuration as TOML.
+    #[command(
+        after_help = "Example:\n  himaq config show --kind train --config my.toml --set codebook.k=32 --set run.seed=10"
+    )]
+    Show(ConfigShowArgs),
+}
+
+/// `--config FILE` and `--set KEY=VALUE`, shared by every command that reads a configuration.
+#[derive(Debug, Clone, Args)]
+pub struct ConfigArgs {
+    /// A TOML configuration file (see configs/).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Override one key, e.g. `--set codebook.k=32` (repeatable; applied after the file).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+}
+
+#[derive(Debug, Args)]
+pub struct ConfigShowArgs {
+    /// Which run kind's configuration.
+    #[arg(long, value_enum, default_value = "train")]
+    pub kind: RunKindArg,
+    #[command(flatten)]
+    pub config: ConfigArgs,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum RunKindArg {
+    Pretrain,
+    Train,
+}

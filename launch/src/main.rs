@@ -1,0 +1,23 @@
+//! `himaq`: the one command users run. See `himaq --help`.
+
+mod cli;
+mod config_cmd;
+mod doctor;
+
+use clap::Parser;
+
+fn main() -> std::process::ExitCode {
+    let cli = cli::Cli::parse();
+    himaq_common::logging::init(&cli.log_section());
+    let outcome = match cli.command {
+        cli::Command::Doctor(args) => doctor::run(&args),
+        cli::Command::Config(args) => config_cmd::run(&args),
+    };
+    match outcome {
+        Ok(code) => code,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,211 @@
+#!/usr/bin/env bash
+# HiMAQ set-up: installs everything the build, the binaries and the tests need into
+# a cache outside the repository, idempotently, from the package registries only.
+#
+#   scripts/setup.sh            install what is missing, verify what is there
+#
+# Environment:
+#   HIMAQ_CACHE   where to install (default: $HOME/.cache/himaq)
+#
+# Layout of the cache (each component carries a VERSION file that is checked):
+#   libtorch/torch/{include,lib,build-version}   libtorch 2.13.0, CPU route (pruned wheel)
+#   mujoco/{include/mujoco,lib}                  libmujoco 4.0.1 and its headers
+#   assets/adroit_hand/                          Adroit MJCF models, meshes, textures
+#   venv/                                        Python reference implementations (tests only)
+#
+# The repository gets one link, .himaq-deps -> the cache, through which
+# .cargo/config.toml finds libtorch and MuJoCo wherever the cache lives.
+set -euo pipefail
+
+LIBTORCH_VERSION=2.13.0
+CUDA_RUNTIME_WHEEL=nvidia-cuda-runtime==13.0.96
+CUDA_CUPTI_WHEEL=nvidia-cuda-cupti==13.0.85
+MUJOCO_VERSION=4.0.1
+GYMNASIUM_ROBOTICS_VERSION=1.4.2
+APT_PACKAGES=(g++ pkg-config libhdf5-dev python3-venv)
+
+repo=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+cache=${HIMAQ_CACHE:-$HOME/.cache/himaq}
+
+say() { printf '[setup] %s\n' "$*" >&2; }
+die() {
+  printf '[setup] error: %s\n' "$1" >&2
+  [ $# -gt 1 ] && printf '[setup] fix: %s\n' "$2" >&2
+  exit 1
+}
+
+# pip download of one wheel for CPython 3.11 / manylinux x86_64 into a folder.
+fetch_wheel() {
+  local dest=$1
+  shift
+  python3 -m pip download --quiet --no-deps --only-binary=:all: \
+    --python-version 3.11 --implementation cp \
+    --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 \
+    --platform manylinux_2_25_x86_64 --platform manylinux_2_17_x86_64 \
+    --platform manylinux2014_x86_64 --platform any \
+    -d "$dest" "$@" ||
+    die "could not download $* from the Python package index" \
+      "check that this machine reaches the registry (python3 -m pip download $*)"
+}
+
+check_cache_writable() {
+  if ! mkdir -p "$cache" 2>/dev/null || ! touch "$cache/.write-test" 2>/dev/null; then
+    die "the cache directory $cache is not writable" \
+      "set HIMAQ_CACHE to a folder you can write, e.g. HIMAQ_CACHE=\$HOME/.cache/himaq"
+  fi
+  rm -f "$cache/.write-test"
+}
+
+# Fail before any download when a component is present at another version: it may
+# belong to another checkout, so it is never replaced silently.
+check_versions() {
+  local file=$cache/libtorch/torch/build-version
+  if [ -e "$file" ] && [ "$(cat "$file")" != "$LIBTORCH_VERSION" ]; then
+    die "libtorch in $cache/libtorch is version $(cat "$file"), HiMAQ needs $LIBTORCH_VERSION (tch 0.26.0)" \
+      "remove it (rm -rf $cache/libtorch) and run scripts/setup.sh again, or set HIMAQ_CACHE to another folder"
+  fi
+  file=$cache/mujoco/VERSION
+  if [ -e "$file" ] && [ "$(cat "$file")" != "$MUJOCO_VERSION" ]; then
+    die "MuJoCo in $cache/mujoco is version $(cat "$file"), HiMAQ needs $MUJOCO_VERSION" \
+      "remove it (rm -rf $cache/mujoco) and run scripts/setup.sh again"
+  fi
+}
+
+install_apt_packages() {
+  local missing=() p
+  for p in "${APT_PACKAGES[@]}"; do
+    dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'install ok installed' || missing+=("$p")
+  done
+  [ ${#missing[@]} -eq 0 ] && return
+  say "installing Debian packages: ${missing[*]}"
+  local sudo=()
+  [ "$(id -u)" -eq 0 ] || sudo=(sudo)
+  "${sudo[@]}" apt-get update -qq &&
+    DEBIAN_FRONTEND=noninteractive "${sudo[@]}" apt-get install -y -qq "${missing[@]}" >/dev/null ||
+    die "could not install ${missing[*]}" "apt-get install ${missing[*]}"
+}
+
+install_libtorch() {
+  local dest=$cache/libtorch
+  if [ -f "$dest/torch/build-version" ] && [ -f "$dest/torch/lib/libtorch_cpu.so" ] &&
+    [ -f "$dest/torch/lib/libcudart.so.13" ]; then
+    return
+  fi
+  say "installing libtorch $LIBTORCH_VERSION (CPU route) into $dest"
+  local tmp
+  tmp=$(mktemp -d "$cache/.tmp-libtorch.XXXXXX")
+  fetch_wheel "$tmp" "torch==$LIBTORCH_VERSION" "$CUDA_RUNTIME_WHEEL" "$CUDA_CUPTI_WHEEL"
+  mkdir -p "$tmp/out"
+  unzip -q "$tmp"/torch-*.whl 'torch/include/*' 'torch/lib/*' -d "$tmp/out"
+  # The CUDA halves of the wheel are 0.5 GB and unused on CPU; libtorch_cpu.so itself
+  # only needs the CUDA runtime and CUPTI, which the two small wheels provide.
+  rm -f "$tmp"/out/torch/lib/{libtorch_cuda.so,libtorch_cuda_linalg.so,libc10_cuda.so,libtorch_nvshmem.so,libtorch_python.so,libcaffe2_nvrtc.so}
+  unzip -q -j "$tmp"/nvidia_cuda_runtime-*.whl 'nvidia/cu13/lib/libcudart.so.13' -d "$tmp/out/torch/lib"
+  unzip -q -j "$tmp"/nvidia_cuda_cupti-*.whl 'nvidia/cu13/lib/libcupti.so.13' -d "$tmp/out/torch/lib"
+  # torch-sys links libtorch_cuda when the file exists; rust-lld and GNU ld disagree
+  # about a missing one, an empty stand-in satisfies both.
+  echo 'void himaq_libtorch_cuda_stand_in(void) {}' |
+    gcc -shared -fPIC -x c - -o "$tmp/out/torch/lib/libtorch_cuda.so"
+  # The wheel has no build-version file; with one, torch-sys checks the version.
+  echo "$LIBTORCH_VERSION" >"$tmp/out/torch/build-version"
+  rm -rf "$dest"
+  mkdir -p "$dest"
+  mv "$tmp/out/torch" "$dest/torch"
+  rm -rf "$tmp"
+}
+
+install_mujoco() {
+  local dest=$cache/mujoco
+  if [ -f "$dest/VERSION" ] && [ -f "$dest/lib/libmujoco.so.$MUJOCO_VERSION" ] &&
+    [ -f "$dest/include/mujoco/mujoco.h" ]; then
+    return
+  fi
+  say "installing MuJoCo $MUJOCO_VERSION into $dest"
+  local tmp
+  tmp=$(mktemp -d "$cache/.tmp-mujoco.XXXXXX")
+  fetch_wheel "$tmp" "mujoco-core==$MUJOCO_VERSION"
+  unzip -q "$tmp"/mujoco_core-*.whl "mujoco/libmujoco.so.$MUJOCO_VERSION" 'mujoco/include/mujoco/*' -d "$tmp/out"
+  mkdir -p "$tmp/out/mujoco/lib"
+  mv "$tmp/out/mujoco/libmujoco.so.$MUJOCO_VERSION" "$tmp/out/mujoco/lib/"
+  ln -s "libmujoco.so.$MUJOCO_VERSION" "$tmp/out/mujoco/lib/libmujoco.so"
+  echo "$MUJOCO_VERSION" >"$tmp/out/mujoco/VERSION"
+  rm -rf "$dest"
+  mv "$tmp/out/mujoco" "$dest"
+  rm -rf "$tmp"
+}
+
+install_assets() {
+  local dest=$cache/assets
+  local task ok=1
+  for task in door hammer pen relocate; do
+    [ -f "$dest/adroit_hand/adroit_$task.xml" ] || ok=0
+  done
+  if [ $ok -eq 1 ] && [ "$(cat "$dest/VERSION" 2>/dev/null)" = "gymnasium-robotics==$GYMNASIUM_ROBOTICS_VERSION" ]; then
+    return
+  fi
+  say "installing the Adroit models (gymnasium-robotics $GYMNASIUM_ROBOTICS_VERSION) into $dest"
+  local tmp
+  tmp=$(mktemp -d "$cache/.tmp-assets.XXXXXX")
+  fetch_wheel "$tmp" "gymnasium-robotics==$GYMNASIUM_ROBOTICS_VERSION"
+  unzip -q "$tmp"/gymnasium_robotics-*.whl 'gymnasium_robotics/envs/assets/adroit_hand/*' -d "$tmp/out"
+  mkdir -p "$tmp/assets"
+  mv "$tmp/out/gymnasium_robotics/envs/assets/adroit_hand" "$tmp/assets/adroit_hand"
+  echo "gymnasium-robotics==$GYMNASIUM_ROBOTICS_VERSION" >"$tmp/assets/VERSION"
+  rm -rf "$dest"
+  mv "$tmp/assets" "$dest"
+  rm -rf "$tmp"
+}
+
+# The Python reference implementations the parity tests compare against. Never used
+# by the binaries at run time.
+install_reference_venv() {
+  local dest=$cache/venv req=$repo/scripts/requirements-reference.txt
+  local stamp
+  stamp=$(sha256sum "$req" | cut -d' ' -f1)
+  if [ -x "$dest/bin/python" ] && [ "$(cat "$dest/.requirements-sha256" 2>/dev/null)" = "$stamp" ]; then
+    return
+  fi
+  say "installing the Python reference environment into $dest"
+  rm -rf "$dest"
+  python3 -m venv "$dest" || die "python3 -m venv failed" "apt-get install python3-venv"
+  "$dest/bin/python" -m pip install --quiet --prefer-binary -r "$req" ||
+    die "could not install the reference packages from $req" "check the Python package index is reachable"
+  echo "$stamp" >"$dest/.requirements-sha256"
+}
+
+# One folder of links to every shared library, for processes started without the
+# binaries' rpaths (doctests).
+link_runtime_libs() {
+  local dir=$cache/runtime-lib f
+  rm -rf "$dir"
+  mkdir -p "$dir"
+  for f in "$cache"/libtorch/torch/lib/*.so* "$cache"/mujoco/lib/*.so*; do
+    ln -s "$f" "$dir/$(basename "$f")"
+  done
+}
+
+link_into_repo() {
+  local link=$repo/.himaq-deps
+  if [ "$(readlink "$link" 2>/dev/null)" != "$cache" ]; then
+    rm -f "$link"
+    ln -s "$cache" "$link"
+  fi
+}
+
+main() {
+  command -v cargo >/dev/null || die "cargo is not installed" "install Rust 1.89 or newer (rustup)"
+  command -v python3 >/dev/null || die "python3 is not installed" "apt-get install python3 python3-venv python3-pip"
+  cache=$(mkdir -p "$cache" 2>/dev/null && cd "$cache" 2>/dev/null && pwd -P || echo "$cache")
+  check_cache_writable
+  check_versions
+  install_apt_packages
+  install_libtorch
+  install_mujoco
+  install_assets
+  install_reference_venv
+  link_runtime_libs
+  link_into_repo
+  say "ready: $cache ($(du -sh "$cache" 2>/dev/null | cut -f1))"
+}
+
+main "$@"

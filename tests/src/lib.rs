@@ -1,0 +1,39 @@
+//! Helpers for the integration tests: finding the built binaries and running them.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+/// The folder holding the workspace's binaries for the profile the tests were
+/// built with (`target/<profile>/`, the parent of the test's `deps/` folder).
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    exe.parent()
+        .and_then(|deps| deps.parent())
+        .expect("target/<profile>/deps/<test>")
+        .to_path_buf()
+}
+
+/// A command for one of the workspace's binaries (`himaq`, `himaq-actor`, ...).
+/// The test command builds the binaries before the tests run.
+pub fn binary(name: &str) -> Command {
+    let path = bin_dir().join(name);
+    assert!(
+        path.is_file(),
+        "{} is not built: run `cargo build --release --workspace --bins` first (scripts/test.sh does)",
+        path.display()
+    );
+    Command::new(path)
+}
+
+/// The repository root.
+pub fn repo_root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// Runs `cmd`, returning its output with stdout and stderr as text for messages.
+pub fn run(cmd: &mut Command) -> (Output, String, String) {
+    let output = cmd.output().expect("binary runs");
+    let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
+    let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
+    (output, stdout, stderr)
+}

@@ -1,0 +1,73 @@
+//! `himaq doctor` against the real libtorch, MuJoCo, models and iceoryx2.
+
+use himaq_tests::{binary, run};
+
+#[test]
+fn doctor_is_green_on_a_set_up_machine() {
+    let (output, stdout, stderr) = run(binary("himaq").args(["doctor", "--json"]));
+    let report: serde_json::Value = serde_json::from_str(&stdout)
+        .unwrap_or_else(|err| panic!("not JSON ({err}): {stdout}\n{stderr}"));
+    assert!(output.status.success(), "doctor failed: {stdout}\n{stderr}");
+    assert_eq!(report["ok"], true);
+    let names: Vec<&str> = report["checks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        names,
+        ["libtorch", "assets", "mujoco", "iceoryx2", "shm", "demos"]
+    );
+    for check in report["checks"].as_array().unwrap() {
+        if check["name"] != "demos" {
+            assert_eq!(check["status"], "ok", "{check}");
+        }
+    }
+    let mujoco = report["checks"][2]["detail"].as_str().unwrap();
+    assert!(
+        mujoco.contains("4.0.1") && mujoco.contains("relocate"),
+        "{mujoco}"
+    );
+}
+
+#[test]
+fn doctor_finds_the_door_demos_given_by_environment() {
+    let Some(demos) = std::env::var_os("HIMAQ_DEMOS") else {
+        eprintln!("HIMAQ_DEMOS is not set: skipping (.ci/run sets it)");
+        return;
+    };
+    let (_, stdout, _) = run(binary("himaq")
+        .args(["doctor", "--json"])
+        .env("HIMAQ_DEMOS", demos));
+    let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let detail = report["checks"][5]["detail"].as_str().unwrap();
+    assert!(
+        detail.contains("door-v0_demos.pickle") && detail.contains("hand_dapg pickle"),
+        "{detail}"
+    );
+}
+
+#[test]
+fn doctor_names_the_fix_for_a_missing_assets_folder() {
+    let (output, stdout, _) = run(binary("himaq")
+        .arg("doctor")
+        .env("HIMAQ_ASSETS", "/nonexistent/adroit_hand"));
+    assert!(!output.status.success());
+    assert!(
+        stdout.contains("FAIL assets") && stdout.contains("/nonexistent/adroit_hand"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("fix: run scripts/setup.sh"), "{stdout}");
+}
+
+#[test]
+fn doctor_refuses_a_demo_path_that_does_not_exist() {
+    let (output, stdout, _) =
+        run(binary("himaq").args(["doctor", "--demos", "/nonexistent/demos"]));
+    assert!(!output.status.success());
+    assert!(
+        stdout.contains("FAIL demos") && stdout.contains("/nonexistent/demos does not exist"),
+        "{stdout}"
+    );
+}
