@@ -1,4 +1,6 @@
 //! `himaq-actor`: the actor process and the MuJoCo Adroit environments it steps.
 
 pub mod assets;
+pub mod env;
 pub mod mujoco;
+pub mod reference;

@@ -2,7 +2,7 @@
 //!
 //! `scripts/setup.sh` installs the native libraries into a cache outside the
 //! repository and links it as `.himaq-deps`; `.cargo/config.toml` turns that link
-//! into the `LIBTORCH`, `HIMAQ_MUJOCO_DIR` and `HIMAQ_ASSETS_DIR` variables seen
+//! into the `LIBTORCH`, `HIMAQ_MUJOCO_DIR`, `HIMAQ_ASSETS_DIR` and `HIMAQ_VENV_DIR` variables seen
 //! here. Neither torch-sys nor a plain `-l` records where a library lives, so
 //! every binary and test gets an rpath to the resolved (canonical) folders: they
 //! then run with no variable set, from any working directory.
@@ -14,6 +14,8 @@ pub struct NativeDeps {
     pub libtorch_lib: PathBuf,
     pub mujoco_dir: PathBuf,
     pub assets_dir: PathBuf,
+    /// The Python venv with the reference implementations (tests and benches only).
+    pub venv_dir: PathBuf,
 }
 
 impl NativeDeps {
@@ -25,6 +27,7 @@ impl NativeDeps {
             libtorch_lib: libtorch.join("lib"),
             mujoco_dir: required_dir("HIMAQ_MUJOCO_DIR"),
             assets_dir: required_dir("HIMAQ_ASSETS_DIR"),
+            venv_dir: required_dir("HIMAQ_VENV_DIR"),
         }
     }
 

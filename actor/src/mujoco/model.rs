@@ -118,6 +118,84 @@ impl Model {
         self.raw().opt.timestep
     }
 
+    /// `actuator_ctrlrange[i]` as (low, high).
+    pub fn ctrl_range(&self, actuator: usize) -> (f64, f64) {
+        let range = self.rows(self.raw().actuator_ctrlrange, self.nu(), 2);
+        (range[2 * actuator], range[2 * actuator + 1])
+    }
+
+    /// Sets the first three gain and bias parameters of an actuator (how the
+    /// Adroit envs turn position servos into the sensitivity DAPG used).
+    pub fn set_gain_bias(&mut self, actuator: usize, gain: [f64; 3], bias: [f64; 3]) {
+        let (nu, ngain, nbias) = (self.nu(), mj::mjNGAIN as usize, mj::mjNBIAS as usize);
+        let raw = self.raw();
+        let (gainprm, biasprm) = (raw.actuator_gainprm, raw.actuator_biasprm);
+        self.rows_mut(gainprm, nu, ngain)[actuator * ngain..][..3].copy_from_slice(&gain);
+        self.rows_mut(biasprm, nu, nbias)[actuator * nbias..][..3].copy_from_slice(&bias);
+    }
+
+    /// `body_pos[id]`, the body's position in its parent frame.
+    pub fn body_pos_mut(&mut self, body: usize) -> &mut [f64] {
+        let (ptr, n) = (self.raw().body_pos, self.raw().nbody as usize);
+        &mut self.rows_mut(ptr, n, 3)[3 * body..][..3]
+    }
+
+    pub fn body_pos(&self, body: usize) -> [f64; 3] {
+        let rows = self.rows(self.raw().body_pos, self.raw().nbody as usize, 3);
+        [rows[3 * body], rows[3 * body + 1], rows[3 * body + 2]]
+    }
+
+    /// `body_quat[id]` (w, x, y, z).
+    pub fn body_quat_mut(&mut self, body: usize) -> &mut [f64] {
+        let (ptr, n) = (self.raw().body_quat, self.raw().nbody as usize);
+        &mut self.rows_mut(ptr, n, 4)[4 * body..][..4]
+    }
+
+    pub fn body_quat(&self, body: usize) -> [f64; 4] {
+        let rows = self.rows(self.raw().body_quat, self.raw().nbody as usize, 4);
+        [
+            rows[4 * body],
+            rows[4 * body + 1],
+            rows[4 * body + 2],
+            rows[4 * body + 3],
+        ]
+    }
+
+    /// `site_pos[id]`, the site's position in its body's frame.
+    pub fn site_pos_mut(&mut self, site: usize) -> &mut [f64] {
+        let (ptr, n) = (self.raw().site_pos, self.raw().nsite as usize);
+        &mut self.rows_mut(ptr, n, 3)[3 * site..][..3]
+    }
+
+    pub fn site_pos(&self, site: usize) -> [f64; 3] {
+        let rows = self.rows(self.raw().site_pos, self.raw().nsite as usize, 3);
+        [rows[3 * site], rows[3 * site + 1], rows[3 * site + 2]]
+    }
+
+    /// Index of a joint's first coordinate in qpos.
+    pub fn joint_qpos_addr(&self, joint: usize) -> usize {
+        // SAFETY: jnt_qposadr holds njnt entries and joint ids come from id().
+        unsafe { *self.raw().jnt_qposadr.add(joint) as usize }
+    }
+
+    /// Index of a sensor's first value in sensordata.
+    pub fn sensor_addr(&self, sensor: usize) -> usize {
+        // SAFETY: sensor_adr holds nsensor entries and sensor ids come from id().
+        unsafe { *self.raw().sensor_adr.add(sensor) as usize }
+    }
+
+    /// A model array of `rows` x `cols` doubles as one slice.
+    fn rows(&self, ptr: *const f64, rows: usize, cols: usize) -> &[f64] {
+        // SAFETY: MuJoCo allocates each such array with rows * cols entries for
+        // the model's lifetime.
+        unsafe { std::slice::from_raw_parts(ptr, rows * cols) }
+    }
+
+    fn rows_mut(&mut self, ptr: *mut f64, rows: usize, cols: usize) -> &mut [f64] {
+        // SAFETY: as in rows; &mut self gives exclusive access.
+        unsafe { std::slice::from_raw_parts_mut(ptr, rows * cols) }
+    }
+
     /// The id of a named object, or an error naming the model, kind and name.
     pub fn id(&self, kind: ObjectKind, name: &str) -> Result<usize, MujocoError> {
         let unknown = || MujocoError::UnknownName {

@@ -86,9 +86,56 @@ impl Simulation {
         unsafe { std::slice::from_raw_parts_mut(self.data_mut().ctrl, nu) }
     }
 
+    pub fn qacc(&self) -> &[f64] {
+        // SAFETY: qacc holds nv values.
+        unsafe { std::slice::from_raw_parts(self.data().qacc, self.model.nv()) }
+    }
+
+    pub fn ctrl(&self) -> &[f64] {
+        // SAFETY: ctrl holds nu values.
+        unsafe { std::slice::from_raw_parts(self.data().ctrl, self.model.nu()) }
+    }
+
+    /// A site's world position (`site_xpos`).
+    pub fn site_xpos(&self, site: usize) -> [f64; 3] {
+        // SAFETY: site_xpos holds nsite x 3 values; ids come from Model::id.
+        unsafe { read3(self.data().site_xpos.add(3 * site)) }
+    }
+
+    /// A body's world position (`xpos`).
+    pub fn body_xpos(&self, body: usize) -> [f64; 3] {
+        // SAFETY: xpos holds nbody x 3 values.
+        unsafe { read3(self.data().xpos.add(3 * body)) }
+    }
+
+    /// A body's world orientation (`xquat`, w x y z).
+    pub fn body_xquat(&self, body: usize) -> [f64; 4] {
+        // SAFETY: xquat holds nbody x 4 values.
+        let p = unsafe { self.data().xquat.add(4 * body) };
+        unsafe { [*p, *p.add(1), *p.add(2), *p.add(3)] }
+    }
+
+    /// One value of `sensordata`.
+    pub fn sensor_value(&self, addr: usize) -> f64 {
+        assert!(addr < self.model.raw().nsensordata as usize);
+        // SAFETY: bounds checked above.
+        unsafe { *self.data().sensordata.add(addr) }
+    }
+
+    /// How often MuJoCo raised a warning of this kind since the last reset.
+    pub fn warning_count(&self, warning: mj::mjtWarning) -> i32 {
+        self.data().warning[warning as usize].number
+    }
+
     pub fn time(&self) -> f64 {
         self.data().time
     }
+}
+
+/// # Safety
+/// `p` must point at three readable doubles.
+unsafe fn read3(p: *const f64) -> [f64; 3] {
+    unsafe { [*p, *p.add(1), *p.add(2)] }
 }
 
 impl Drop for Simulation {
