@@ -8,9 +8,4 @@ fn main() {
         "cargo:rustc-env=HIMAQ_DEFAULT_ASSETS={}",
         deps.assets_dir.display()
     );
-    // The reference Python for parity tests and benchmarks (HIMAQ_REFERENCE_PYTHON wins).
-    println!(
-        "cargo:rustc-env=HIMAQ_DEFAULT_REFERENCE_PYTHON={}",
-        deps.venv_dir.join("bin/python").display()
-    );
 }

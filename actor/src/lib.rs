@@ -3,4 +3,4 @@
 pub mod assets;
 pub mod env;
 pub mod mujoco;
-pub mod reference;
+pub mod replay;

@@ -6,8 +6,9 @@
 use std::io::Write;
 use std::process::{Command, Stdio};
 
+use himaq_actor::assets;
 use himaq_actor::env::{AdroitEnv, TaskFields};
-use himaq_actor::{assets, reference};
+use himaq_common::reference;
 use himaq_common::Task;
 use rand::{Rng, SeedableRng};
 use serde_json::{json, Value};

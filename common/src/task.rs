@@ -63,6 +63,27 @@ impl Task {
         }
     }
 
+    /// `goal_achieved` judged from an observation alone, where the observation
+    /// holds what the rule needs (door: hinge angle; pen: position and orientation
+    /// differences; relocate: object-target offset). Hammer's nail depth is not in
+    /// its observation: `None`.
+    pub fn goal_from_observation(self, obs: &[f64]) -> Option<bool> {
+        let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        match self {
+            Task::Door => Some(obs[28] >= 1.35),
+            Task::Pen => {
+                let similarity: f64 = obs[33..36]
+                    .iter()
+                    .zip(&obs[36..39])
+                    .map(|(a, b)| a * b)
+                    .sum();
+                Some(norm(&obs[39..42]) < 0.075 && similarity > 0.95)
+            }
+            Task::Relocate => Some(norm(&obs[36..39]) < 0.1),
+            Task::Hammer => None,
+        }
+    }
+
     /// File name of the MJCF model inside the Adroit assets folder.
     pub fn model_file(self) -> String {
         format!("adroit_{}.xml", self.name())

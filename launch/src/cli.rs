@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use himaq_common::config::{LogFormat, LogSection};
+use himaq_common::Task;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -52,6 +53,52 @@ pub enum Command {
     /// Inspect the configuration.
     #[command(subcommand)]
     Config(ConfigCommand),
+    /// Inspect and re-simulate human demonstrations.
+    #[command(subcommand)]
+    Demos(DemosCommand),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum DemosCommand {
+    /// Episodes, lengths, dimensions, value ranges and the format detected.
+    #[command(
+        after_help = "Example:\n  himaq demos inspect --task door --demos ~/data/door-v0_demos.pickle"
+    )]
+    Inspect(DemosArgs),
+    /// Re-simulate each demo from its initial state with its clipped actions.
+    #[command(
+        after_help = "Example:\n  himaq demos replay --task door --demos ~/data/ --write door-resimulated.pickle\n\nPrints one line per demo, then `K/N succeed (D4RL rule), M/N (final step)`."
+    )]
+    Replay(ReplayArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct DemosArgs {
+    #[arg(long, value_parser = parse_task)]
+    pub task: Task,
+    /// A demo file, or a folder of files named by task (else HIMAQ_DEMOS, else ~/.local/share/himaq/demos).
+    #[arg(long)]
+    pub demos: Option<PathBuf>,
+    /// Print one JSON object instead of lines.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct ReplayArgs {
+    #[command(flatten)]
+    pub demos: DemosArgs,
+    /// Write the re-simulated demos here (hand_dapg pickle format).
+    #[arg(long, value_name = "OUT")]
+    pub write: Option<PathBuf>,
+    /// The Adroit models folder (else HIMAQ_ASSETS, else the set-up cache).
+    #[arg(long)]
+    pub assets: Option<PathBuf>,
+}
+
+fn parse_task(text: &str) -> Result<Task, String> {
+    text.parse()
+        .map_err(|err: himaq_common::task::UnknownTask| err.to_string())
 }
 
 #[derive(Debug, Args)]

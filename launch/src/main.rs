@@ -2,6 +2,7 @@
 
 mod cli;
 mod config_cmd;
+mod demos_cmd;
 mod doctor;
 
 use clap::Parser;
@@ -12,6 +13,7 @@ fn main() -> std::process::ExitCode {
     let outcome = match cli.command {
         cli::Command::Doctor(args) => doctor::run(&args),
         cli::Command::Config(args) => config_cmd::run(&args),
+        cli::Command::Demos(args) => demos_cmd::run(&args),
     };
     match outcome {
         Ok(code) => code,

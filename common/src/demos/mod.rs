@@ -1,0 +1,166 @@
+//! Human demonstrations: finding them ([`locate`]) and loading them into one
+//! in-memory form ([`Demonstration`]) from the formats users hold.
+//!
+//! Dimensions are validated against the task (door 39/28, hammer 46/26, pen 45/24,
+//! relocate 39/30); errors name the file, the episode and the field.
+
+mod hand_dapg;
+mod locate;
+pub mod pickle;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+pub use hand_dapg::{load_hand_dapg, write_hand_dapg};
+pub use locate::{default_dir, detect_format, locate, DemoFormat, DemoSource, LocateDemosError};
+
+use crate::task::Task;
+
+/// A row-major matrix of f64 (T steps x dim).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Matrix {
+    pub rows: usize,
+    pub cols: usize,
+    pub data: Vec<f64>,
+}
+
+impl Matrix {
+    pub fn row(&self, i: usize) -> &[f64] {
+        &self.data[i * self.cols..(i + 1) * self.cols]
+    }
+
+    pub fn rows(&self) -> impl Iterator<Item = &[f64]> {
+        self.data.chunks_exact(self.cols.max(1))
+    }
+}
+
+/// One demonstration episode.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Demonstration {
+    /// T x obs_dim; row t is the observation before action t.
+    pub observations: Matrix,
+    /// T x act_dim, as recorded (not clipped).
+    pub actions: Matrix,
+    /// T dense rewards, when the file holds them.
+    pub rewards: Option<Vec<f64>>,
+    /// The env state to reset to before replaying (hand_dapg's `init_state_dict`):
+    /// qpos, qvel and the task's fields, by name.
+    pub init_state: Option<BTreeMap<String, Vec<f64>>>,
+}
+
+impl Demonstration {
+    pub fn len(&self) -> usize {
+        self.actions.rows
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// Why demonstrations could not be loaded. Every variant names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum DemoLoadError {
+    #[error("cannot read {path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path} is not a readable demonstration pickle: {source}")]
+    Pickle {
+        path: PathBuf,
+        source: pickle::PickleError,
+    },
+    #[error("{path}: {message}")]
+    Layout { path: PathBuf, message: String },
+    #[error("{path}, episode {episode}, field `{field}`: {message}")]
+    Field {
+        path: PathBuf,
+        episode: usize,
+        field: String,
+        message: String,
+    },
+    #[error("{path}: {format} files are not readable yet")]
+    Unsupported { path: PathBuf, format: DemoFormat },
+}
+
+/// Loads every episode of a demo source for `task`.
+pub fn load(source: &DemoSource, task: Task) -> Result<Vec<Demonstration>, DemoLoadError> {
+    match source.format {
+        DemoFormat::HandDapgPickle => load_hand_dapg(&source.path, task),
+        format => Err(DemoLoadError::Unsupported {
+            path: source.path.clone(),
+            format,
+        }),
+    }
+}
+
+/// Checks one episode's shapes and values against the task.
+fn validate(
+    path: &Path,
+    episode: usize,
+    demo: &Demonstration,
+    task: Task,
+) -> Result<(), DemoLoadError> {
+    let field_error = |field: &str, message: String| DemoLoadError::Field {
+        path: path.to_path_buf(),
+        episode,
+        field: field.to_string(),
+        message,
+    };
+    let (t, obs_dim, act_dim) = (demo.actions.rows, task.obs_dim(), task.act_dim());
+    if t == 0 {
+        return Err(field_error("actions", "the episode has no steps".into()));
+    }
+    if demo.observations.cols != obs_dim {
+        return Err(field_error(
+            "observations",
+            format!(
+                "{} values per step, {task} observations have {obs_dim}",
+                demo.observations.cols
+            ),
+        ));
+    }
+    if demo.actions.cols != act_dim {
+        return Err(field_error(
+            "actions",
+            format!(
+                "{} values per step, {task} actions have {act_dim}",
+                demo.actions.cols
+            ),
+        ));
+    }
+    if demo.observations.rows != t {
+        return Err(field_error(
+            "observations",
+            format!("{} steps, but actions have {t}", demo.observations.rows),
+        ));
+    }
+    if let Some(rewards) = &demo.rewards {
+        if rewards.len() != t {
+            return Err(field_error(
+                "rewards",
+                format!("{} steps, but actions have {t}", rewards.len()),
+            ));
+        }
+    }
+    let arrays = [
+        ("observations", &demo.observations.data),
+        ("actions", &demo.actions.data),
+    ];
+    for (field, values) in arrays
+        .into_iter()
+        .chain(demo.rewards.as_ref().map(|r| ("rewards", r)))
+    {
+        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+            return Err(field_error(
+                field,
+                format!("non-finite value {} at flat index {i}", values[i]),
+            ));
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,124 @@
+use std::collections::BTreeMap;
+
+use super::*;
+
+fn demo(t: usize, obs: usize, act: usize) -> Demonstration {
+    Demonstration {
+        observations: Matrix {
+            rows: t,
+            cols: obs,
+            data: (0..t * obs).map(|i| i as f64 * 0.01).collect(),
+        },
+        actions: Matrix {
+            rows: t,
+            cols: act,
+            data: vec![0.25; t * act],
+        },
+        rewards: Some(vec![1.0; t]),
+        init_state: Some(BTreeMap::from([
+            ("qpos".to_string(), vec![0.0; 30]),
+            ("door_body_pos".to_string(), vec![-0.25, 0.3, 0.3]),
+        ])),
+    }
+}
+
+#[test]
+fn written_demos_load_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("door-v0_demos.pickle");
+    let demos = vec![demo(5, 39, 28), demo(3, 39, 28)];
+    write_hand_dapg(&path, &demos).unwrap();
+    assert_eq!(load_hand_dapg(&path, Task::Door).unwrap(), demos);
+}
+
+#[test]
+fn wrong_dimensions_name_file_episode_and_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("pen.pickle");
+    write_hand_dapg(&path, &[demo(4, 45, 24), demo(4, 45, 25)]).unwrap();
+    let err = load_hand_dapg(&path, Task::Pen).unwrap_err().to_string();
+    assert!(
+        err.contains("pen.pickle") && err.contains("episode 1") && err.contains("`actions`"),
+        "{err}"
+    );
+    assert!(
+        err.contains("25 values per step, pen actions have 24"),
+        "{err}"
+    );
+
+    let err = load_hand_dapg(&path, Task::Door).unwrap_err().to_string();
+    assert!(
+        err.contains("episode 0")
+            && err.contains("`observations`")
+            && err.contains("door observations have 39"),
+        "{err}"
+    );
+}
+
+#[test]
+fn non_finite_values_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("door.pickle");
+    let mut bad = demo(4, 39, 28);
+    bad.actions.data[7] = f64::NAN;
+    write_hand_dapg(&path, &[demo(4, 39, 28), bad]).unwrap();
+    let err = load_hand_dapg(&path, Task::Door).unwrap_err().to_string();
+    assert!(
+        err.contains("episode 1") && err.contains("`actions`") && err.contains("non-finite"),
+        "{err}"
+    );
+}
+
+#[test]
+fn missing_corrupt_and_foreign_files_are_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("absent.pickle");
+    assert!(matches!(
+        load_hand_dapg(&missing, Task::Door),
+        Err(DemoLoadError::Io { .. })
+    ));
+
+    let corrupt = dir.path().join("corrupt.pickle");
+    std::fs::write(&corrupt, b"\x80\x03]q\x00(}q\x01X\x07\x00\x00\x00act").unwrap();
+    let err = load_hand_dapg(&corrupt, Task::Door)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("corrupt.pickle") && err.contains("truncated"),
+        "{err}"
+    );
+
+    let dict = dir.path().join("dict.pickle");
+    let mut bytes = Vec::new();
+    pickle::write(&pickle::Value::Dict(vec![]), &mut bytes);
+    std::fs::write(&dict, bytes).unwrap();
+    let err = load_hand_dapg(&dict, Task::Door).unwrap_err().to_string();
+    assert!(err.contains("top level is a dict"), "{err}");
+}
+
+/// The real 25 door demonstrations (HIMAQ_DEMOS; .ci/run sets it).
+#[test]
+fn the_real_door_demos_load() {
+    let Some(dir) = std::env::var_os("HIMAQ_DEMOS") else {
+        eprintln!("HIMAQ_DEMOS is not set: skipping");
+        return;
+    };
+    let source = locate(Task::Door, Some(std::path::Path::new(&dir))).unwrap();
+    let demos = load(&source, Task::Door).unwrap();
+    assert_eq!(demos.len(), 25);
+    let lengths: Vec<usize> = demos.iter().map(Demonstration::len).collect();
+    assert_eq!(lengths.iter().sum::<usize>(), 6729);
+    assert_eq!(
+        (
+            *lengths.iter().min().unwrap(),
+            *lengths.iter().max().unwrap()
+        ),
+        (223, 300)
+    );
+    let state = demos[0].init_state.as_ref().unwrap();
+    assert_eq!(
+        state.keys().collect::<Vec<_>>(),
+        ["door_body_pos", "qpos", "qvel"]
+    );
+    assert_eq!((state["qpos"].len(), state["qvel"].len()), (30, 30));
+}
