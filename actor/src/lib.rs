@@ -1,6 +1,7 @@
 //! `himaq-actor`: the actor process and the MuJoCo Adroit environments it steps.
 
 pub mod assets;
+pub mod bench;
 pub mod env;
 pub mod mujoco;
 pub mod replay;

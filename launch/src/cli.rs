@@ -56,6 +56,38 @@ pub enum Command {
     /// Inspect and re-simulate human demonstrations.
     #[command(subcommand)]
     Demos(DemosCommand),
+    /// Benchmarks that print figures and ratios measured side by side in one run.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Env steps/s on one core: raw MuJoCo loop vs the env vs the Python env.
+    #[command(after_help = "Example:\n  himaq bench env --steps 20000 --tasks door,pen")]
+    Env(BenchEnvArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchEnvArgs {
+    /// Env steps per measurement.
+    #[arg(long, default_value_t = 20_000)]
+    pub steps: usize,
+    /// Interleaved repetitions of the Rust loops (the best is kept).
+    #[arg(long, default_value_t = 3)]
+    pub repeats: usize,
+    /// Tasks to measure, comma-separated.
+    #[arg(long, value_delimiter = ',', value_parser = parse_task, default_values = ["door", "hammer", "pen", "relocate"])]
+    pub tasks: Vec<Task>,
+    /// Skip the Python gymnasium-robotics env.
+    #[arg(long)]
+    pub no_python: bool,
+    /// The core to pin to.
+    #[arg(long, default_value_t = 0)]
+    pub core: usize,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Subcommand)]

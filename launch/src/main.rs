@@ -1,5 +1,6 @@
 //! `himaq`: the one command users run. See `himaq --help`.
 
+mod bench_cmd;
 mod cli;
 mod config_cmd;
 mod demos_cmd;
@@ -14,6 +15,7 @@ fn main() -> std::process::ExitCode {
         cli::Command::Doctor(args) => doctor::run(&args),
         cli::Command::Config(args) => config_cmd::run(&args),
         cli::Command::Demos(args) => demos_cmd::run(&args),
+        cli::Command::Bench(args) => bench_cmd::run(&args),
     };
     match outcome {
         Ok(code) => code,

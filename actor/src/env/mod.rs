@@ -315,10 +315,12 @@ impl AdroitEnv {
         if let Some(index) = action.iter().position(|a| !a.is_finite()) {
             return Ok(self.unstable(Instability::NonFiniteAction { index }));
         }
-        let ctrl = self.sim.ctrl_mut();
-        for i in 0..nu {
-            ctrl[i] = self.act_mid[i] + action[i].clamp(-1.0, 1.0) * self.act_half_range[i];
-        }
+        scale_action(
+            &self.act_mid,
+            &self.act_half_range,
+            action,
+            self.sim.ctrl_mut(),
+        );
         let warnings_before = self.instability_warnings();
         for _ in 0..FRAME_SKIP {
             self.sim.step();
@@ -396,6 +398,26 @@ impl AdroitEnv {
 
     pub fn simulation(&self) -> &Simulation {
         &self.sim
+    }
+
+    /// Direct access to the simulation, for tools and benchmarks that bypass the
+    /// env's step (what they do there is not an episode).
+    pub fn simulation_mut(&mut self) -> &mut Simulation {
+        &mut self.sim
+    }
+
+    /// The actuator controls an action maps to (clipped, then scaled).
+    pub fn controls_for(&self, action: &[f64]) -> Vec<f64> {
+        let mut ctrl = vec![0.0; self.act_mid.len()];
+        scale_action(&self.act_mid, &self.act_half_range, action, &mut ctrl);
+        ctrl
+    }
+}
+
+/// `ctrl = mid + clip(a, -1, 1) * half_range`, per actuator.
+fn scale_action(mid: &[f64], half_range: &[f64], action: &[f64], ctrl: &mut [f64]) {
+    for (i, c) in ctrl.iter_mut().enumerate() {
+        *c = mid[i] + action[i].clamp(-1.0, 1.0) * half_range[i];
     }
 }
 
