@@ -1,16 +1,22 @@
 //! `himaq-common`: what every HiMAQ process shares.
 //!
+//! - [`codebook`]: the macro-action VQ-VAE (HiMAQ's two levels, MAQ's one);
 //! - [`task`]: the four Adroit tasks and their dimensions;
 //! - [`config`]: typed run configuration (TOML + `--set` overrides, validated);
 //! - [`logging`]: the tracing subscriber every binary installs;
 //! - [`torch_runtime`]: libtorch facts and device selection;
 //! - [`demos`]: finding and loading demonstration files;
+//! - [`plot`]: SVG line plots for run folders;
+//! - [`run_dir`]: run folders and their metrics log;
 //! - [`reference`]: the Python reference implementations tests compare against.
 
+pub mod codebook;
 pub mod config;
 pub mod demos;
 pub mod logging;
+pub mod plot;
 pub mod reference;
+pub mod run_dir;
 pub mod task;
 pub mod torch_runtime;
 

@@ -56,9 +56,73 @@ pub enum Command {
     /// Inspect and re-simulate human demonstrations.
     #[command(subcommand)]
     Demos(DemosCommand),
+    /// Train the macro-action codebooks from demonstrations; writes a run folder.
+    #[command(
+        after_help = "Examples:\n  himaq pretrain --task door --levels 2 --seed 1\n  himaq pretrain --task door --levels 1 --seed 10 --out runs/maq-door-s10\n  himaq pretrain --task pen --set codebook.horizon=8 --set codebook.alpha=2"
+    )]
+    Pretrain(PretrainArgs),
     /// Benchmarks that print figures and ratios measured side by side in one run.
     #[command(subcommand)]
     Bench(BenchCommand),
+}
+
+#[derive(Debug, Args)]
+pub struct PretrainArgs {
+    #[arg(long, value_parser = parse_task)]
+    pub task: Option<Task>,
+    /// 2: HiMAQ's hierarchical codebook; 1: MAQ's single codebook.
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=2))]
+    pub levels: Option<u8>,
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// A demo file, or a folder of files named by task (else data.demos, HIMAQ_DEMOS, ~/.local/share/himaq/demos).
+    #[arg(long)]
+    pub demos: Option<PathBuf>,
+    /// The run folder (default runs/<task>-pretrain-l<levels>-s<seed>-<time>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    #[command(flatten)]
+    pub config: ConfigArgs,
+}
+
+impl PretrainArgs {
+    /// The flags as configuration overrides, applied after `--config` and before `--set`.
+    pub fn overrides(&self) -> Vec<String> {
+        let mut sets = Vec::new();
+        if let Some(task) = self.task {
+            sets.push(format!("run.task={task}"));
+        }
+        if let Some(levels) = self.levels {
+            sets.push(format!("codebook.levels={levels}"));
+        }
+        if let Some(seed) = self.seed {
+            sets.push(format!("run.seed={seed}"));
+        }
+        if let Some(epochs) = self.epochs {
+            sets.push(format!("codebook.epochs={epochs}"));
+        }
+        if let Some(out) = &self.out {
+            sets.push(format!(
+                "run.out={}",
+                toml_string(&out.display().to_string())
+            ));
+        }
+        if let Some(demos) = &self.demos {
+            sets.push(format!(
+                "data.demos={}",
+                toml_string(&demos.display().to_string())
+            ));
+        }
+        sets.extend(self.config.set.iter().cloned());
+        sets
+    }
+}
+
+/// A TOML string literal (paths may hold characters TOML would misread).
+fn toml_string(text: &str) -> String {
+    toml::Value::String(text.to_string()).to_string()
 }
 
 #[derive(Debug, Subcommand)]

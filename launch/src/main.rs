@@ -5,6 +5,7 @@ mod cli;
 mod config_cmd;
 mod demos_cmd;
 mod doctor;
+mod pretrain_cmd;
 
 use clap::Parser;
 
@@ -16,6 +17,7 @@ fn main() -> std::process::ExitCode {
         cli::Command::Config(args) => config_cmd::run(&args),
         cli::Command::Demos(args) => demos_cmd::run(&args),
         cli::Command::Bench(args) => bench_cmd::run(&args),
+        cli::Command::Pretrain(args) => pretrain_cmd::run(&args),
     };
     match outcome {
         Ok(code) => code,

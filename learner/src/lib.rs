@@ -1,2 +1,4 @@
-//! `himaq-learner`: the learner process (replay, codebook pretraining, RL updates,
-//! weight broadcast, checkpoints). Its parts land with the codebook and RL issues.
+//! `himaq-learner`: the learner process's parts. Today: the offline stage that
+//! learns the codebooks ([`pretrain`]); the RL algorithms land with their issue.
+
+pub mod pretrain;

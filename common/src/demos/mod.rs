@@ -5,14 +5,18 @@
 //! relocate 39/30); errors name the file, the episode and the field.
 
 mod hand_dapg;
+mod hdf5_formats;
 mod locate;
 pub mod pickle;
+mod windows;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 pub use hand_dapg::{load_hand_dapg, write_hand_dapg};
+pub use hdf5_formats::{load_d4rl, load_minari};
 pub use locate::{default_dir, detect_format, locate, DemoFormat, DemoSource, LocateDemosError};
+pub use windows::{split_by_trajectory, Windows};
 
 use crate::task::Task;
 
@@ -80,18 +84,14 @@ pub enum DemoLoadError {
         field: String,
         message: String,
     },
-    #[error("{path}: {format} files are not readable yet")]
-    Unsupported { path: PathBuf, format: DemoFormat },
 }
 
 /// Loads every episode of a demo source for `task`.
 pub fn load(source: &DemoSource, task: Task) -> Result<Vec<Demonstration>, DemoLoadError> {
     match source.format {
         DemoFormat::HandDapgPickle => load_hand_dapg(&source.path, task),
-        format => Err(DemoLoadError::Unsupported {
-            path: source.path.clone(),
-            format,
-        }),
+        DemoFormat::D4rlHdf5 => load_d4rl(&source.path, task),
+        DemoFormat::Minari => load_minari(&source.path, task),
     }
 }
 
@@ -164,3 +164,6 @@ fn validate(
 
 #[cfg(test)]
 mod tests;
+
+#[cfg(test)]
+mod hdf5_tests;
