@@ -3,6 +3,10 @@
 # a cache outside the repository, idempotently, from the package registries only.
 #
 #   scripts/setup.sh            install what is missing, verify what is there
+#   scripts/setup.sh --with-torch-reference
+#                               also the PyTorch reference for `himaq bench codebook`
+#                               (torch 2.13.0 with its CUDA wheels: 4.7 GB; never needed
+#                               to build, test or train)
 #
 # Environment:
 #   HIMAQ_CACHE   where to install (default: $HOME/.cache/himaq)
@@ -12,6 +16,7 @@
 #   mujoco/{include/mujoco,lib}                  libmujoco 4.0.1 and its headers
 #   assets/adroit_hand/                          Adroit MJCF models, meshes, textures
 #   venv/                                        Python reference implementations (tests only)
+#   venv-torch/                                  PyTorch reference (only with --with-torch-reference)
 #
 # The repository gets one link, .himaq-deps -> the cache, through which
 # .cargo/config.toml finds libtorch and MuJoCo wherever the cache lives.
@@ -184,6 +189,18 @@ link_runtime_libs() {
   done
 }
 
+install_torch_reference() {
+  local dest=$cache/venv-torch
+  if [ -x "$dest/bin/python" ] && "$dest/bin/python" -c "import torch; assert torch.__version__.startswith('$LIBTORCH_VERSION')" 2>/dev/null; then
+    return
+  fi
+  say "installing the PyTorch reference (torch $LIBTORCH_VERSION, 4.7 GB) into $dest"
+  rm -rf "$dest"
+  python3 -m venv "$dest" || die "python3 -m venv failed" "apt-get install python3-venv"
+  "$dest/bin/python" -m pip install --quiet "torch==$LIBTORCH_VERSION" numpy ||
+    die "could not install torch==$LIBTORCH_VERSION into $dest" "check the Python package index is reachable and 5 GB of disk are free"
+}
+
 link_into_repo() {
   local link=$repo/.himaq-deps
   if [ "$(readlink "$link" 2>/dev/null)" != "$cache" ]; then
@@ -193,6 +210,13 @@ link_into_repo() {
 }
 
 main() {
+  local with_torch=0 arg
+  for arg in "$@"; do
+    case $arg in
+      --with-torch-reference) with_torch=1 ;;
+      *) die "unknown option $arg" "scripts/setup.sh [--with-torch-reference]" ;;
+    esac
+  done
   command -v cargo >/dev/null || die "cargo is not installed" "install Rust 1.89 or newer (rustup)"
   command -v python3 >/dev/null || die "python3 is not installed" "apt-get install python3 python3-venv python3-pip"
   cache=$(mkdir -p "$cache" 2>/dev/null && cd "$cache" 2>/dev/null && pwd -P || echo "$cache")
@@ -203,6 +227,7 @@ main() {
   install_mujoco
   install_assets
   install_reference_venv
+  [ $with_torch -eq 1 ] && install_torch_reference
   link_runtime_libs
   link_into_repo
   say "ready: $cache ($(du -sh "$cache" 2>/dev/null | cut -f1))"

@@ -3,5 +3,6 @@
 pub mod assets;
 pub mod bench;
 pub mod env;
+pub mod macro_actor;
 pub mod mujoco;
 pub mod replay;

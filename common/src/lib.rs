@@ -4,8 +4,11 @@
 //! - [`task`]: the four Adroit tasks and their dimensions;
 //! - [`config`]: typed run configuration (TOML + `--set` overrides, validated);
 //! - [`logging`]: the tracing subscriber every binary installs;
+//! - [`transport`]: the run's iceoryx2 services;
 //! - [`torch_runtime`]: libtorch facts and device selection;
 //! - [`demos`]: finding and loading demonstration files;
+//! - [`messages`]: what crosses process boundaries, and its wire layouts;
+//! - [`policy`]: the policy over codes and its flat parameters;
 //! - [`plot`]: SVG line plots for run folders;
 //! - [`run_dir`]: run folders and their metrics log;
 //! - [`reference`]: the Python reference implementations tests compare against.
@@ -14,10 +17,13 @@ pub mod codebook;
 pub mod config;
 pub mod demos;
 pub mod logging;
+pub mod messages;
 pub mod plot;
+pub mod policy;
 pub mod reference;
 pub mod run_dir;
 pub mod task;
 pub mod torch_runtime;
+pub mod transport;
 
 pub use task::Task;

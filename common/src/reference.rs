@@ -18,3 +18,20 @@ pub fn reference_script(name: &str) -> PathBuf {
         .join("../scripts/reference")
         .join(name)
 }
+
+/// The Python interpreter of the optional PyTorch reference venv (4.7 GB, installed
+/// only by `scripts/setup.sh --with-torch-reference`), for `himaq bench codebook`:
+/// `HIMAQ_TORCH_PYTHON`, else `venv-torch` beside the reference venv.
+pub fn torch_python() -> PathBuf {
+    std::env::var_os("HIMAQ_TORCH_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            let venv_python = PathBuf::from(env!("HIMAQ_DEFAULT_REFERENCE_PYTHON"));
+            let cache = venv_python
+                .ancestors()
+                .nth(3)
+                .map(Path::to_path_buf)
+                .unwrap_or_default();
+            cache.join("venv-torch/bin/python")
+        })
+}

@@ -5,12 +5,99 @@ use std::process::ExitCode;
 
 use himaq_actor::{assets, bench};
 
-use crate::cli::{BenchCommand, BenchEnvArgs};
+use himaq_common::codebook::CodebookShape;
+use himaq_common::config::{CodebookSection, Precision};
+use himaq_common::{reference, Task};
+use himaq_learner::bench as codebook_bench;
+
+use crate::cli::{BenchCodebookArgs, BenchCommand, BenchEnvArgs};
 
 pub fn run(command: &BenchCommand) -> anyhow::Result<ExitCode> {
     match command {
         BenchCommand::Env(args) => env(args),
+        BenchCommand::Codebook(args) => codebook(args),
     }
+}
+
+fn codebook(args: &BenchCodebookArgs) -> anyhow::Result<ExitCode> {
+    tch::set_num_threads(args.threads as i32);
+    let python = reference::torch_python();
+    let script = reference::reference_script("bench_codebook.py");
+    let with_python = !args.no_python && python.is_file();
+    if !args.no_python && !with_python {
+        eprintln!("no PyTorch reference at {}: run scripts/setup.sh --with-torch-reference (or set HIMAQ_TORCH_PYTHON)", python.display());
+    }
+    if !args.json {
+        println!("seconds per epoch, door windows {}, batch 32, {} threads, mean of {} epochs after a warm-up", args.windows, args.threads, args.epochs);
+        println!(
+            "{:<22} {:>9} {:>9} {:>13}",
+            "model", "rust", "pytorch", "pytorch/rust"
+        );
+    }
+    let mut rows = Vec::new();
+    for (levels, precision) in [
+        (2, Precision::Float64),
+        (1, Precision::Float64),
+        (2, Precision::Float32),
+        (1, Precision::Float32),
+    ] {
+        let cfg = CodebookSection {
+            levels,
+            precision,
+            ..CodebookSection::default()
+        };
+        let shape = CodebookShape::new(Task::Door.obs_dim(), Task::Door.act_dim(), &cfg);
+        let rust = codebook_bench::rust_epoch_seconds(
+            &shape,
+            args.windows,
+            cfg.batch_size,
+            args.epochs,
+            0,
+        );
+        let python = with_python
+            .then(|| {
+                codebook_bench::python_epoch_seconds(
+                    &python,
+                    &script,
+                    &shape,
+                    args.windows,
+                    cfg.batch_size,
+                    args.epochs,
+                    args.threads,
+                )
+            })
+            .flatten();
+        let row = codebook_bench::CodebookBenchRow {
+            levels,
+            float64: precision == Precision::Float64,
+            threads: args.threads,
+            windows: args.windows,
+            rust_seconds_per_epoch: rust,
+            python_seconds_per_epoch: python,
+        };
+        if !args.json {
+            let name = format!(
+                "{} {}",
+                if levels == 2 {
+                    "HiMAQ (H9 K16 a4)"
+                } else {
+                    "MAQ (H9 K16)"
+                },
+                if row.float64 { "f64" } else { "f32" }
+            );
+            let py = python.map_or("-".into(), |p| format!("{p:.3}"));
+            let ratio = python.map_or("-".into(), |p| format!("{:.2}x", p / rust));
+            println!("{name:<22} {rust:>9.3} {py:>9} {ratio:>13}");
+        }
+        rows.push(row);
+    }
+    if args.json {
+        println!(
+            "{}",
+            serde_json::json!({ "benchmark": "codebook", "rows": rows })
+        );
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn env(args: &BenchEnvArgs) -> anyhow::Result<ExitCode> {

@@ -56,6 +56,11 @@ pub enum Command {
     /// Inspect and re-simulate human demonstrations.
     #[command(subcommand)]
     Demos(DemosCommand),
+    /// The main job: online RL over the codebook's codes with actor processes and a learner.
+    #[command(
+        after_help = "Examples:\n  himaq train                                   # HiMAQ+RLPD on door, one actor per core\n  himaq train --actors 2 --steps 20000 --pretrained runs/door-pretrain-l2-s1-...\n\nCtrl-C stops the actors, lets the learner checkpoint, and exits 0."
+    )]
+    Train(TrainArgs),
     /// Train the macro-action codebooks from demonstrations; writes a run folder.
     #[command(
         after_help = "Examples:\n  himaq pretrain --task door --levels 2 --seed 1\n  himaq pretrain --task door --levels 1 --seed 10 --out runs/maq-door-s10\n  himaq pretrain --task pen --set codebook.horizon=8 --set codebook.alpha=2"
@@ -125,11 +130,99 @@ fn toml_string(text: &str) -> String {
     toml::Value::String(text.to_string()).to_string()
 }
 
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    #[arg(long, value_parser = parse_task)]
+    pub task: Option<Task>,
+    #[arg(long, value_parser = ["rlpd", "sac", "iql"])]
+    pub algo: Option<String>,
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=2))]
+    pub levels: Option<u8>,
+    /// Actor processes (default: one per core).
+    #[arg(long)]
+    pub actors: Option<usize>,
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// A pretraining run folder (else the codebooks are pretrained first, into <run>/pretrain).
+    #[arg(long)]
+    pub pretrained: Option<PathBuf>,
+    #[arg(long)]
+    pub demos: Option<PathBuf>,
+    /// The run folder (default runs/<task>-<algo>-l<levels>-s<seed>-<time>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Budget in macro decisions.
+    #[arg(long)]
+    pub steps: Option<u64>,
+    #[command(flatten)]
+    pub config: ConfigArgs,
+}
+
+impl TrainArgs {
+    pub fn overrides(&self) -> Vec<String> {
+        let mut sets = Vec::new();
+        let mut push = |key: &str, value: Option<String>| {
+            if let Some(v) = value {
+                sets.push(format!("{key}={v}"));
+            }
+        };
+        push("run.task", self.task.map(|t| t.to_string()));
+        push("train.algo", self.algo.clone());
+        push("codebook.levels", self.levels.map(|l| l.to_string()));
+        push("runtime.actors", self.actors.map(|a| a.to_string()));
+        push("run.seed", self.seed.map(|s| s.to_string()));
+        push("train.macro_decisions", self.steps.map(|s| s.to_string()));
+        push(
+            "train.pretrained",
+            self.pretrained
+                .as_ref()
+                .map(|p| toml_string(&p.display().to_string())),
+        );
+        push(
+            "data.demos",
+            self.demos
+                .as_ref()
+                .map(|p| toml_string(&p.display().to_string())),
+        );
+        push(
+            "run.out",
+            self.out
+                .as_ref()
+                .map(|p| toml_string(&p.display().to_string())),
+        );
+        sets.extend(self.config.set.iter().cloned());
+        sets
+    }
+}
+
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
     /// Env steps/s on one core: raw MuJoCo loop vs the env vs the Python env.
     #[command(after_help = "Example:\n  himaq bench env --steps 20000 --tasks door,pen")]
     Env(BenchEnvArgs),
+    /// Seconds per codebook training epoch: Rust (tch) vs the same model in PyTorch.
+    #[command(
+        after_help = "Example:\n  himaq bench codebook --threads 2 --epochs 3\n\nThe PyTorch side needs `scripts/setup.sh --with-torch-reference` (4.7 GB)."
+    )]
+    Codebook(BenchCodebookArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchCodebookArgs {
+    /// Timed epochs per side (after one warm-up epoch).
+    #[arg(long, default_value_t = 3)]
+    pub epochs: usize,
+    /// libtorch / PyTorch intra-op threads, the same on both sides.
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
+    /// Training windows per epoch (default: the door train split's count at H 9).
+    #[arg(long, default_value_t = 5_698)]
+    pub windows: usize,
+    /// Skip the PyTorch side.
+    #[arg(long)]
+    pub no_python: bool,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]

@@ -6,6 +6,8 @@ mod config_cmd;
 mod demos_cmd;
 mod doctor;
 mod pretrain_cmd;
+mod supervisor;
+mod train_cmd;
 
 use clap::Parser;
 
@@ -18,6 +20,7 @@ fn main() -> std::process::ExitCode {
         cli::Command::Demos(args) => demos_cmd::run(&args),
         cli::Command::Bench(args) => bench_cmd::run(&args),
         cli::Command::Pretrain(args) => pretrain_cmd::run(&args),
+        cli::Command::Train(args) => train_cmd::run(&args),
     };
     match outcome {
         Ok(code) => code,

@@ -65,12 +65,53 @@ pub struct Pretrained {
     pub test_episodes: Vec<usize>,
 }
 
-struct Split {
-    states: Tensor,
-    macros: Tensor,
+/// Windows as tensors: states (N x obs) and macro actions (N x H*act).
+pub struct Split {
+    pub states: Tensor,
+    pub macros: Tensor,
 }
 
-fn to_tensors(windows: &Windows, kind: Kind, device: Device) -> Split {
+/// One pass over `split` in the given order: a gradient step per batch. Adds each
+/// batch's code usage to the counters; returns the mean total loss.
+#[allow(clippy::too_many_arguments)]
+pub fn train_epoch(
+    model: &MacroVqVae,
+    opt: &mut tch::nn::Optimizer,
+    split: &Split,
+    order: &[i64],
+    batch_size: usize,
+    weights: LossWeights,
+    usage1: &mut [u64],
+    usage2: &mut [u64],
+) -> f64 {
+    let device = split.states.device();
+    let (mut loss_sum, mut batches) = (0.0, 0usize);
+    for chunk in order.chunks(batch_size) {
+        let idx = Tensor::from_slice(chunk).to(device);
+        let (states, macros) = (
+            split.states.index_select(0, &idx),
+            split.macros.index_select(0, &idx),
+        );
+        let (losses, q) = model.losses(&states, &macros, weights);
+        opt.zero_grad();
+        losses.total.backward();
+        opt.step();
+        loss_sum += losses.total.double_value(&[]);
+        batches += 1;
+        add_usage(usage1, &q.i1);
+        if let Some(i2) = &q.i2 {
+            add_usage(usage2, i2);
+        }
+    }
+    loss_sum / batches.max(1) as f64
+}
+
+fn add_usage(usage: &mut [u64], indices: &Tensor) {
+    let counts = usage_counts(indices, usage.len());
+    usage.iter_mut().zip(counts).for_each(|(u, c)| *u += c);
+}
+
+pub fn to_tensors(windows: &Windows, kind: Kind, device: Device) -> Split {
     let n = windows.len() as i64;
     Split {
         states: Tensor::from_slice(&windows.states)
@@ -173,30 +214,16 @@ pub fn pretrain(
         let learning_rate = c.learning_rate / (epoch / c.lr_step_epochs + 1) as f64;
         opt.set_lr(learning_rate);
         order.shuffle(&mut rng);
-        let (mut loss_sum, mut batches) = (0.0, 0usize);
-        for chunk in order.chunks(c.batch_size) {
-            let idx = Tensor::from_slice(chunk).to(device);
-            let (states, macros) = (
-                train.states.index_select(0, &idx),
-                train.macros.index_select(0, &idx),
-            );
-            let (losses, q) = model.losses(&states, &macros, weights);
-            opt.zero_grad();
-            losses.total.backward();
-            opt.step();
-            loss_sum += losses.total.double_value(&[]);
-            batches += 1;
-            for (usage, counts) in [(&mut period_usage1, usage_counts(&q.i1, codes1))]
-                .into_iter()
-                .chain(
-                    q.i2.as_ref()
-                        .map(|i2| (&mut period_usage2, usage_counts(i2, codes2))),
-                )
-            {
-                usage.iter_mut().zip(counts).for_each(|(u, c)| *u += c);
-            }
-        }
-        let train_loss = loss_sum / batches as f64;
+        let train_loss = train_epoch(
+            &model,
+            &mut opt,
+            &train,
+            &order,
+            c.batch_size,
+            weights,
+            &mut period_usage1,
+            &mut period_usage2,
+        );
         if !train_loss.is_finite() {
             return Err(PretrainError::Diverged {
                 epoch,
@@ -293,4 +320,94 @@ pub fn save(
     };
     pretrained.model.save(dir, &meta)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use himaq_common::demos::Matrix;
+    use rand::Rng;
+
+    /// Random door-sized demos: enough to exercise the loop, not to learn from.
+    fn synthetic_demos(n: usize, len: usize) -> Vec<Demonstration> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut matrix = |rows: usize, cols: usize| Matrix {
+            rows,
+            cols,
+            data: (0..rows * cols).map(|_| rng.gen_range(-1.0..1.0)).collect(),
+        };
+        (0..n)
+            .map(|_| Demonstration {
+                observations: matrix(len, 39),
+                actions: matrix(len, 28),
+                rewards: None,
+                init_state: None,
+            })
+            .collect()
+    }
+
+    fn small_config(levels: u8) -> PretrainConfig {
+        let mut cfg = PretrainConfig::default();
+        cfg.codebook.levels = levels;
+        cfg.codebook.epochs = 3;
+        cfg.codebook.hidden_dim = 16;
+        cfg.codebook.latent_dim = 8;
+        cfg.codebook.reinit_every_epochs = 2;
+        cfg
+    }
+
+    #[test]
+    fn a_saved_codebook_loads_back_and_decodes_the_same() {
+        for levels in [1, 2] {
+            let cfg = small_config(levels);
+            let trained = pretrain(&cfg, &synthetic_demos(5, 30), Device::Cpu, |_| {}).unwrap();
+            assert_eq!(trained.last.epoch, 3);
+            let dir = tempfile::tempdir().unwrap();
+            save(&trained, &cfg, dir.path()).unwrap();
+            let (loaded, meta) = MacroVqVae::load(dir.path(), Device::Cpu).unwrap();
+            assert_eq!(meta.levels, levels);
+            let states = Tensor::randn([7, 39], (Kind::Double, Device::Cpu));
+            let n = trained.model.shape.policy_codes() as i64;
+            let codes = Tensor::from_slice(&(0..7).map(|c| c % n).collect::<Vec<i64>>());
+            assert!(loaded
+                .decode_codes(&states, &codes)
+                .equal(&trained.model.decode_codes(&states, &codes)));
+            assert!(loaded.lookup_table().equal(&trained.model.lookup_table()));
+        }
+    }
+
+    #[test]
+    fn bad_inputs_are_refused() {
+        let cfg = small_config(2);
+        assert!(matches!(
+            pretrain(&cfg, &synthetic_demos(1, 30), Device::Cpu, |_| {}),
+            Err(PretrainError::TooFewDemos(1))
+        ));
+        let mut long = small_config(2);
+        long.codebook.horizon = 40;
+        assert!(matches!(
+            pretrain(&long, &synthetic_demos(5, 30), Device::Cpu, |_| {}),
+            Err(PretrainError::NoWindows { .. })
+        ));
+    }
+
+    #[test]
+    fn corrupt_checkpoints_are_clear_errors() {
+        let cfg = small_config(2);
+        let trained = pretrain(&cfg, &synthetic_demos(4, 20), Device::Cpu, |_| {}).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        save(&trained, &cfg, dir.path()).unwrap();
+        std::fs::write(dir.path().join("codebook.safetensors"), b"garbage").unwrap();
+        let err = MacroVqVae::load(dir.path(), Device::Cpu)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("codebook.safetensors"), "{err}");
+        std::fs::remove_file(dir.path().join("codebook.json")).unwrap();
+        let err = MacroVqVae::load(dir.path(), Device::Cpu)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("codebook.json"), "{err}");
+    }
 }

@@ -117,6 +117,7 @@ pub struct AdroitEnv {
     rng: ChaCha8Rng,
     steps: usize,
     goal_steps: usize,
+    last_goal: bool,
     obs: Vec<f64>,
 }
 
@@ -155,6 +156,7 @@ impl AdroitEnv {
             rng: ChaCha8Rng::seed_from_u64(0),
             steps: 0,
             goal_steps: 0,
+            last_goal: false,
             obs: Vec::with_capacity(task.obs_dim()),
         };
         env.reset(Some(0));
@@ -192,6 +194,7 @@ impl AdroitEnv {
         self.sim.forward();
         self.steps = 0;
         self.goal_steps = 0;
+        self.last_goal = false;
         self.logic.observe(&self.sim, &mut self.obs);
         &self.obs
     }
@@ -332,6 +335,7 @@ impl AdroitEnv {
         self.logic.observe(&self.sim, &mut self.obs);
         let outcome = self.logic.outcome(&self.sim);
         self.goal_steps += usize::from(outcome.goal_achieved);
+        self.last_goal = outcome.goal_achieved;
         let end = if outcome.terminated {
             Some(EpisodeEnd::Terminated)
         } else if self.steps >= self.task.max_episode_steps() {
@@ -389,6 +393,11 @@ impl AdroitEnv {
     /// Steps with the goal achieved in the current episode.
     pub fn goal_steps(&self) -> usize {
         self.goal_steps
+    }
+
+    /// `goal_achieved` at the last step (MAQ's final-step success rule).
+    pub fn last_goal_achieved(&self) -> bool {
+        self.last_goal
     }
 
     /// D4RL's episode success: goal achieved on more than 25 steps (pen: 20).

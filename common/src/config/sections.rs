@@ -216,6 +216,15 @@ pub struct TrainSection {
     pub checkpoint_every_minutes: f64,
     pub eval_every_decisions: u64,
     pub eval_episodes: usize,
+    /// Uniformly random codes before the policy acts (RLPD's warm-up: 8,000).
+    pub warmup_decisions: u64,
+    /// Online replay capacity in macro transitions (MAQ: 10,000).
+    pub replay_capacity: usize,
+    /// Transitions per gradient step.
+    pub batch_size: usize,
+    pub learning_rate: f64,
+    /// Hidden width of the policy (and critic) MLPs.
+    pub hidden_dim: usize,
 }
 
 impl Default for TrainSection {
@@ -228,6 +237,11 @@ impl Default for TrainSection {
             checkpoint_every_minutes: 10.0,
             eval_every_decisions: 50_000,
             eval_episodes: 10,
+            warmup_decisions: 8_000,
+            replay_capacity: 10_000,
+            batch_size: 128,
+            learning_rate: 3e-4,
+            hidden_dim: 256,
         }
     }
 }
@@ -251,7 +265,16 @@ impl TrainSection {
             1,
             u64::MAX,
         )?;
-        in_range("train.eval_episodes", self.eval_episodes, 0, 100_000)
+        in_range("train.eval_episodes", self.eval_episodes, 0, 100_000)?;
+        in_range(
+            "train.replay_capacity",
+            self.replay_capacity,
+            1,
+            100_000_000,
+        )?;
+        in_range("train.batch_size", self.batch_size, 1, 1 << 20)?;
+        positive("train.learning_rate", self.learning_rate)?;
+        in_range("train.hidden_dim", self.hidden_dim, 1, 8192)
     }
 }
 

@@ -1,0 +1,193 @@
+//! One actor's acting: pick a code with the local policy, decode it with the
+//! frozen codebook into H primitive actions, execute them (stopping early when
+//! the episode ends), and return the macro transition.
+
+use himaq_common::codebook::MacroVqVae;
+use himaq_common::messages::{EpisodeSummary, Transition, TransitionFlags};
+use himaq_common::policy::PolicyNet;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use tch::{Kind, Tensor};
+
+use crate::env::{AdroitEnv, EnvError, EpisodeEnd};
+
+/// A reproducible 64-bit seed from parts (SplitMix64 over each).
+pub fn derive_seed(parts: &[u64]) -> u64 {
+    let mut state: u64 = 0x9e37_79b9_7f4a_7c15;
+    for &p in parts {
+        state ^= p;
+        state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        state = z ^ (z >> 31);
+    }
+    state
+}
+
+pub struct MacroActor {
+    pub actor_id: u32,
+    run_seed: u64,
+    pub env: AdroitEnv,
+    codebook: MacroVqVae,
+    pub policy: PolicyNet,
+    pub policy_version: u64,
+    rng: ChaCha8Rng,
+    episode_index: u64,
+    macro_step: u32,
+    episode_return: f64,
+    pub env_steps: u64,
+    pub macro_steps: u64,
+    pub episodes: u64,
+}
+
+/// What one macro step produced.
+pub struct MacroStep {
+    pub transition: Transition,
+    /// Set when the episode ended with this step.
+    pub summary: Option<EpisodeSummary>,
+}
+
+impl MacroActor {
+    pub fn new(
+        actor_id: u32,
+        run_seed: u64,
+        env: AdroitEnv,
+        codebook: MacroVqVae,
+        policy: PolicyNet,
+    ) -> Self {
+        let mut actor = Self {
+            actor_id,
+            run_seed,
+            env,
+            codebook,
+            policy,
+            policy_version: 0,
+            rng: ChaCha8Rng::seed_from_u64(derive_seed(&[run_seed, u64::from(actor_id), u64::MAX])),
+            episode_index: 0,
+            macro_step: 0,
+            episode_return: 0.0,
+            env_steps: 0,
+            macro_steps: 0,
+            episodes: 0,
+        };
+        actor.start_episode();
+        actor
+    }
+
+    /// Episode ids are unique across actors and restarts of one actor id only if
+    /// the caller sets `first_episode` apart; ids carry the actor in the top bits.
+    pub fn episode_id(&self) -> u64 {
+        u64::from(self.actor_id) << 40 | self.episode_index
+    }
+
+    /// Continues numbering episodes from `index` (a restarted actor starts past
+    /// its predecessor's episodes so that ids never repeat).
+    pub fn set_episode_index(&mut self, index: u64) {
+        self.episode_index = index;
+        self.start_episode();
+    }
+
+    fn start_episode(&mut self) {
+        let seed = derive_seed(&[self.run_seed, u64::from(self.actor_id), self.episode_index]);
+        self.env.reset(Some(seed));
+        self.macro_step = 0;
+        self.episode_return = 0.0;
+    }
+
+    pub fn codes(&self) -> usize {
+        self.codebook.shape.policy_codes()
+    }
+
+    /// One macro decision. `random_code` picks uniformly (warm-up); otherwise the
+    /// policy samples, or takes its argmax when `deterministic`.
+    pub fn step(&mut self, random_code: bool, deterministic: bool) -> Result<MacroStep, EnvError> {
+        let state = self.env.observation().to_vec();
+        let code = if random_code {
+            self.rng.gen_range(0..self.codes())
+        } else {
+            self.policy.choose(&state, deterministic, &mut self.rng)
+        };
+        let shape = &self.codebook.shape;
+        let (horizon, act_dim) = (shape.horizon, shape.act_dim);
+        let states = Tensor::from_slice(&state).to_kind(shape.kind).unsqueeze(0);
+        let macro_actions = self
+            .codebook
+            .decode_codes(&states, &Tensor::from_slice(&[code as i64]));
+        let macro_actions =
+            Vec::<f64>::try_from(macro_actions.to_kind(Kind::Double).flatten(0, -1))
+                .expect("decoded actions");
+
+        let mut actions = vec![0f32; horizon * act_dim];
+        let (mut reward, mut executed, mut end) = (0.0, 0, None);
+        for (h, action) in macro_actions.chunks_exact(act_dim).enumerate() {
+            let step = self.env.step(action)?;
+            executed += 1;
+            self.env_steps += 1;
+            for (slot, a) in actions[h * act_dim..(h + 1) * act_dim]
+                .iter_mut()
+                .zip(action)
+            {
+                *slot = a.clamp(-1.0, 1.0) as f32;
+            }
+            if let Some(e) = step.end {
+                if !matches!(e, EpisodeEnd::Unstable(_)) {
+                    reward += step.reward;
+                }
+                end = Some(e);
+                break;
+            }
+            reward += step.reward;
+        }
+        let flags = TransitionFlags {
+            terminal: end == Some(EpisodeEnd::Terminated),
+            time_limit: end == Some(EpisodeEnd::TimeLimit),
+            unstable: matches!(end, Some(EpisodeEnd::Unstable(_))),
+        };
+        self.episode_return += reward;
+        self.macro_steps += 1;
+        let transition = Transition {
+            actor_id: self.actor_id,
+            episode_id: self.episode_id(),
+            step: self.macro_step,
+            code: code as u32,
+            policy_version: self.policy_version,
+            reward,
+            flags,
+            executed: executed as u32,
+            horizon: horizon as u32,
+            state: state.iter().map(|&v| v as f32).collect(),
+            next_state: self.env.observation().iter().map(|&v| v as f32).collect(),
+            actions,
+        };
+        self.macro_step += 1;
+        let summary = end.map(|_| {
+            let summary = EpisodeSummary {
+                actor_id: self.actor_id,
+                evaluation: u32::from(deterministic),
+                episode_id: self.episode_id(),
+                env_steps: self.env.steps() as u64,
+                macro_steps: u64::from(self.macro_step),
+                goal_steps: self.env.goal_steps() as u64,
+                episode_return: self.episode_return,
+                success_d4rl: u32::from(self.env.success_d4rl()),
+                success_final: u32::from(self.last_goal()),
+                unstable: u32::from(flags.unstable),
+                policy_version_pad: 0,
+                policy_version: self.policy_version,
+            };
+            self.episodes += 1;
+            self.episode_index += 1;
+            self.start_episode();
+            summary
+        });
+        Ok(MacroStep {
+            transition,
+            summary,
+        })
+    }
+
+    fn last_goal(&self) -> bool {
+        self.env.last_goal_achieved()
+    }
+}

@@ -1,0 +1,392 @@
+//! The run's iceoryx2 services: one node per process, services named per run
+//! (`himaq/<run id>/<service>`) so that two runs on one machine never meet.
+//!
+//! - transitions, actors -> learner: lossless (safe overflow off); a full learner
+//!   buffer makes the actor's `send` wait (backpressure) instead of dropping data;
+//! - weights, learner -> actors: latest wins (safe overflow on, history 1, so an
+//!   actor that starts late still gets the current policy);
+//! - control, launcher/learner -> actors; health (heartbeats), actors -> launcher;
+//!   episodes (summaries), actors -> learner.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::port::{BackpressureAction, BackpressureInfo};
+use iceoryx2::prelude::*;
+
+use crate::messages::{Control, DecodeError, EpisodeSummary, Heartbeat, Transition, Weights};
+
+pub type IpcNode = Node<ipc::Service>;
+
+/// Transition slots the learner's subscriber buffers before actors wait.
+pub const TRANSITION_BUFFER: usize = 128;
+/// An actor gives up on a learner that has taken nothing for this long.
+pub const BACKPRESSURE_TIMEOUT: Duration = Duration::from_secs(30);
+
+#[derive(Debug, thiserror::Error)]
+pub enum TransportError {
+    #[error("iceoryx2 {what}: {message}")]
+    Iceoryx { what: &'static str, message: String },
+    #[error("a received message was invalid: {0}")]
+    Decode(#[from] DecodeError),
+}
+
+fn ipc_err(what: &'static str) -> impl Fn(&dyn std::fmt::Debug) -> TransportError {
+    move |e| TransportError::Iceoryx {
+        what,
+        message: format!("{e:?}"),
+    }
+}
+
+/// The process's node. Signal handling stays with the process (the launcher and
+/// the binaries install their own), and dead nodes of crashed runs are cleaned.
+pub fn node(name: &str) -> Result<IpcNode, TransportError> {
+    set_log_level_from_env_or(LogLevel::Error);
+    let node_name = NodeName::new(name).map_err(|e| ipc_err("node name")(&e))?;
+    let node = NodeBuilder::new()
+        .name(&node_name)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| ipc_err("node")(&e))?;
+    node.try_cleanup_dead_nodes();
+    Ok(node)
+}
+
+fn service_name(run_id: &str, service: &str) -> Result<ServiceName, TransportError> {
+    ServiceName::new(&format!("himaq/{run_id}/{service}")).map_err(|e| ipc_err("service name")(&e))
+}
+
+/// Sizes fixed for the whole run: every process opens the services with them.
+#[derive(Debug, Clone, Copy)]
+pub struct RunShape {
+    pub actors: usize,
+    pub obs_dim: usize,
+    pub horizon: usize,
+    pub act_dim: usize,
+    pub policy_params: usize,
+}
+
+impl RunShape {
+    /// Ports per service: every actor, its restarted successor while the dead one
+    /// awaits cleanup, and the launcher and learner.
+    fn ports(&self) -> usize {
+        2 * self.actors + 4
+    }
+}
+
+type BytesService =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u8], ()>;
+
+fn transitions_service(
+    node: &IpcNode,
+    run_id: &str,
+    shape: &RunShape,
+) -> Result<BytesService, TransportError> {
+    node.service_builder(&service_name(run_id, "transitions")?)
+        .publish_subscribe::<[u8]>()
+        .enable_safe_overflow(false)
+        .subscriber_max_buffer_size(TRANSITION_BUFFER)
+        .history_size(0)
+        .max_publishers(shape.ports())
+        .max_subscribers(2)
+        .max_nodes(shape.ports() + 2)
+        .open_or_create()
+        .map_err(|e| ipc_err("transitions service")(&e))
+}
+
+fn weights_service(
+    node: &IpcNode,
+    run_id: &str,
+    shape: &RunShape,
+) -> Result<BytesService, TransportError> {
+    node.service_builder(&service_name(run_id, "weights")?)
+        .publish_subscribe::<[u8]>()
+        .enable_safe_overflow(true)
+        .subscriber_max_buffer_size(1)
+        .history_size(1)
+        .max_publishers(2)
+        .max_subscribers(shape.ports())
+        .max_nodes(shape.ports() + 2)
+        .open_or_create()
+        .map_err(|e| ipc_err("weights service")(&e))
+}
+
+fn fixed_service<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
+    node: &IpcNode,
+    run_id: &str,
+    name: &str,
+    shape: &RunShape,
+) -> Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+    TransportError,
+> {
+    node.service_builder(&service_name(run_id, name)?)
+        .publish_subscribe::<T>()
+        .enable_safe_overflow(true)
+        .subscriber_max_buffer_size(256)
+        .history_size(0)
+        .max_publishers(shape.ports())
+        .max_subscribers(shape.ports())
+        .max_nodes(shape.ports() + 2)
+        .open_or_create()
+        .map_err(|e| ipc_err("service")(&e))
+}
+
+/// An actor's transition publisher.
+pub struct TransitionSender {
+    publisher: iceoryx2::port::publisher::Publisher<ipc::Service, [u8], ()>,
+    len: usize,
+    abort: Arc<AtomicBool>,
+}
+
+impl TransitionSender {
+    /// `abort` (the actor's stop flag) ends any wait for the learner.
+    pub fn new(
+        node: &IpcNode,
+        run_id: &str,
+        shape: &RunShape,
+        abort: Arc<AtomicBool>,
+    ) -> Result<Self, TransportError> {
+        let len = Transition::wire_len(shape.obs_dim, shape.horizon, shape.act_dim);
+        let handler_abort = abort.clone();
+        let publisher = transitions_service(node, run_id, shape)?
+            .publisher_builder()
+            .initial_max_slice_len(len)
+            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            .set_backpressure_handler(move |info: &BackpressureInfo| {
+                // Wait for the learner, politely; a learner silent for too long is
+                // treated as gone (send then fails and the actor exits).
+                if info.elapsed_time > BACKPRESSURE_TIMEOUT || handler_abort.load(Ordering::Relaxed)
+                {
+                    BackpressureAction::DiscardDataAndFail
+                } else {
+                    std::thread::sleep(Duration::from_micros(50));
+                    BackpressureAction::Retry
+                }
+            })
+            .create()
+            .map_err(|e| ipc_err("transition publisher")(&e))?;
+        Ok(Self {
+            publisher,
+            len,
+            abort,
+        })
+    }
+
+    /// Sends one transition, encoded straight into shared memory. Waits while the
+    /// learner's buffer is full, and while no learner is connected yet (a sample
+    /// sent to no subscriber would be lost): a transition is either delivered or
+    /// this fails after [`BACKPRESSURE_TIMEOUT`].
+    pub fn send(&self, transition: &Transition) -> Result<(), TransportError> {
+        let started = std::time::Instant::now();
+        loop {
+            let mut sample = self
+                .publisher
+                .loan_slice(self.len)
+                .map_err(|e| ipc_err("loan")(&e))?;
+            transition.encode_into(sample.payload_mut());
+            let delivered = sample.send().map_err(|e| ipc_err("send transition")(&e))?;
+            if delivered > 0 {
+                return Ok(());
+            }
+            if started.elapsed() > BACKPRESSURE_TIMEOUT || self.abort.load(Ordering::Relaxed) {
+                return Err(TransportError::Iceoryx {
+                    what: "send transition",
+                    message: format!(
+                        "not delivered: no learner connected, or stopping ({:?})",
+                        started.elapsed()
+                    ),
+                });
+            }
+            std::thread::sleep(Duration::from_millis(1));
+            self.publisher
+                .update_connections()
+                .map_err(|e| ipc_err("update connections")(&e))?;
+        }
+    }
+}
+
+/// The learner's transition subscriber.
+pub struct TransitionReceiver {
+    subscriber: iceoryx2::port::subscriber::Subscriber<ipc::Service, [u8], ()>,
+}
+
+impl TransitionReceiver {
+    pub fn new(node: &IpcNode, run_id: &str, shape: &RunShape) -> Result<Self, TransportError> {
+        let subscriber = transitions_service(node, run_id, shape)?
+            .subscriber_builder()
+            .buffer_size(TRANSITION_BUFFER)
+            .create()
+            .map_err(|e| ipc_err("transition subscriber")(&e))?;
+        Ok(Self { subscriber })
+    }
+
+    /// The next transition, if one is waiting (decoded and checked).
+    pub fn try_recv(&self) -> Result<Option<Result<Transition, DecodeError>>, TransportError> {
+        let sample = self
+            .subscriber
+            .receive()
+            .map_err(|e| ipc_err("receive transition")(&e))?;
+        Ok(sample.map(|s| Transition::decode(s.payload())))
+    }
+}
+
+/// The learner's weight publisher.
+pub struct WeightsSender {
+    publisher: iceoryx2::port::publisher::Publisher<ipc::Service, [u8], ()>,
+    params: usize,
+}
+
+impl WeightsSender {
+    pub fn new(node: &IpcNode, run_id: &str, shape: &RunShape) -> Result<Self, TransportError> {
+        let publisher = weights_service(node, run_id, shape)?
+            .publisher_builder()
+            .initial_max_slice_len(Weights::wire_len(shape.policy_params))
+            .create()
+            .map_err(|e| ipc_err("weights publisher")(&e))?;
+        Ok(Self {
+            publisher,
+            params: shape.policy_params,
+        })
+    }
+
+    pub fn send(&self, version: u64, params: &[f32]) -> Result<(), TransportError> {
+        assert_eq!(params.len(), self.params, "policy size fixed for the run");
+        let mut sample = self
+            .publisher
+            .loan_slice(Weights::wire_len(self.params))
+            .map_err(|e| ipc_err("loan")(&e))?;
+        Weights::encode_into(version, params, sample.payload_mut());
+        sample.send().map_err(|e| ipc_err("send weights")(&e))?;
+        Ok(())
+    }
+}
+
+/// An actor's weight subscriber: keeps only the newest.
+pub struct WeightsReceiver {
+    subscriber: iceoryx2::port::subscriber::Subscriber<ipc::Service, [u8], ()>,
+    last_version: u64,
+}
+
+impl WeightsReceiver {
+    pub fn new(node: &IpcNode, run_id: &str, shape: &RunShape) -> Result<Self, TransportError> {
+        let subscriber = weights_service(node, run_id, shape)?
+            .subscriber_builder()
+            .buffer_size(1)
+            .create()
+            .map_err(|e| ipc_err("weights subscriber")(&e))?;
+        Ok(Self {
+            subscriber,
+            last_version: 0,
+        })
+    }
+
+    /// Newer weights than the last taken, if any arrived (never blocks).
+    pub fn try_latest(&mut self) -> Result<Option<Weights>, TransportError> {
+        let mut newest = None;
+        while let Some(sample) = self
+            .subscriber
+            .receive()
+            .map_err(|e| ipc_err("receive weights")(&e))?
+        {
+            if Weights::peek_version(sample.payload()).is_some_and(|v| v > self.last_version) {
+                newest = Some(Weights::decode(sample.payload())?);
+            }
+        }
+        if let Some(w) = &newest {
+            self.last_version = w.version;
+        }
+        Ok(newest)
+    }
+}
+
+macro_rules! fixed_ports {
+    ($sender:ident, $receiver:ident, $ty:ty, $service:literal) => {
+        pub struct $sender {
+            publisher: iceoryx2::port::publisher::Publisher<ipc::Service, $ty, ()>,
+        }
+
+        impl $sender {
+            pub fn new(
+                node: &IpcNode,
+                run_id: &str,
+                shape: &RunShape,
+            ) -> Result<Self, TransportError> {
+                let publisher = fixed_service::<$ty>(node, run_id, $service, shape)?
+                    .publisher_builder()
+                    .create()
+                    .map_err(|e| ipc_err(concat!($service, " publisher"))(&e))?;
+                Ok(Self { publisher })
+            }
+
+            pub fn send(&self, message: $ty) -> Result<(), TransportError> {
+                self.publisher
+                    .send_copy(message)
+                    .map_err(|e| ipc_err(concat!("send ", $service))(&e))?;
+                Ok(())
+            }
+        }
+
+        pub struct $receiver {
+            subscriber: iceoryx2::port::subscriber::Subscriber<ipc::Service, $ty, ()>,
+        }
+
+        impl $receiver {
+            pub fn new(
+                node: &IpcNode,
+                run_id: &str,
+                shape: &RunShape,
+            ) -> Result<Self, TransportError> {
+                let subscriber = fixed_service::<$ty>(node, run_id, $service, shape)?
+                    .subscriber_builder()
+                    .create()
+                    .map_err(|e| ipc_err(concat!($service, " subscriber"))(&e))?;
+                Ok(Self { subscriber })
+            }
+
+            pub fn try_recv(&self) -> Result<Option<$ty>, TransportError> {
+                let sample = self
+                    .subscriber
+                    .receive()
+                    .map_err(|e| ipc_err(concat!("receive ", $service))(&e))?;
+                Ok(sample.map(|s| *s.payload()))
+            }
+        }
+    };
+}
+
+fixed_ports!(ControlSender, ControlReceiver, Control, "control");
+fixed_ports!(HeartbeatSender, HeartbeatReceiver, Heartbeat, "health");
+fixed_ports!(EpisodeSender, EpisodeReceiver, EpisodeSummary, "episodes");
+
+/// iceoryx2's service and node files present now (in `/tmp/iceoryx2` and
+/// `/dev/shm`), less its one persistent global-management file: after a clean
+/// shutdown of every run, none remain.
+pub fn iceoryx2_files() -> Vec<std::path::PathBuf> {
+    let mut found: Vec<_> = walk(std::path::Path::new("/tmp/iceoryx2")).unwrap_or_default();
+    if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+        found.extend(entries.flatten().map(|e| e.path()).filter(|p| {
+            let name = p
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            name.starts_with("iox2_") && !name.ends_with(".global_mgmt")
+        }));
+    }
+    found
+}
+
+fn walk(dir: &std::path::Path) -> std::io::Result<Vec<std::path::PathBuf>> {
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir(dir)? {
+        let path = entry?.path();
+        if path.is_dir() {
+            out.extend(walk(&path).unwrap_or_default());
+        } else {
+            out.push(path);
+        }
+    }
+    Ok(out)
+}

@@ -1,0 +1,279 @@
+//! Starts, watches and stops the learner and actor processes, on a tokio
+//! current-thread runtime (the iceoryx2 ports stay on that one thread).
+//!
+//! Every 20 ms the supervisor checks the learner's exit (the budget is spent, or it
+//! failed), each actor's exit (a crash: restart with backoff) and each actor's
+//! heartbeats (silent past `runtime.heartbeat_timeout_ms`: killed, then
+//! restarted); Ctrl-C or SIGTERM stops the run. Stopping sends STOP to the
+//! actors, waits for them, then SIGTERMs the learner, which checkpoints.
+
+use std::path::Path;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use tokio::process::{Child, Command};
+use tokio::signal::unix::{signal as unix_signal, SignalKind};
+
+use anyhow::Context;
+use himaq_common::codebook::CodebookMeta;
+use himaq_common::config::TrainConfig;
+use himaq_common::messages::Control;
+use himaq_common::policy::PolicyNet;
+use himaq_common::transport::{self, RunShape};
+
+const TICK: Duration = Duration::from_millis(20);
+/// How long stopped processes get before they are killed.
+const ACTOR_GRACE: Duration = Duration::from_secs(5);
+const LEARNER_GRACE: Duration = Duration::from_secs(60);
+
+struct ActorSlot {
+    id: u32,
+    child: Option<Child>,
+    generation: u64,
+    restart_at: Option<Instant>,
+    backoff: Duration,
+    last_heartbeat: Instant,
+    started: Instant,
+}
+
+fn run_id() -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos())
+        .unwrap_or(0);
+    format!("{:x}{:x}", std::process::id(), nanos & 0xffff_ffff)
+}
+
+/// Children die with the launcher (even after `kill -9` of it) and can be pinned.
+fn child_command(program: &Path, core: Option<usize>) -> Command {
+    let mut cmd = Command::new(program);
+    cmd.kill_on_drop(true);
+    // SAFETY: only async-signal-safe calls (prctl, sched_setaffinity) run between
+    // fork and exec.
+    unsafe {
+        cmd.pre_exec(move || {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+            if let Some(core) = core {
+                let mut set: libc::cpu_set_t = std::mem::zeroed();
+                libc::CPU_SET(core, &mut set);
+                libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
+            }
+            Ok(())
+        });
+    }
+    cmd
+}
+
+fn terminate(child: &Child) {
+    if let Some(pid) = child.id() {
+        // SAFETY: kill on a pid we own; at worst it no longer exists.
+        unsafe { libc::kill(pid as i32, libc::SIGTERM) };
+    }
+}
+
+/// Waits for `child` to exit after a SIGTERM, killing it once `grace` is over.
+async fn stop_with_grace(child: &mut Child, grace: Duration) -> Option<std::process::ExitStatus> {
+    terminate(child);
+    match tokio::time::timeout(grace, child.wait()).await {
+        Ok(status) => status.ok(),
+        Err(_) => {
+            let _ = child.kill().await;
+            child.wait().await.ok()
+        }
+    }
+}
+
+pub fn supervise(cfg: &TrainConfig, run_dir: &Path) -> anyhow::Result<ExitCode> {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?
+        .block_on(supervise_async(cfg, run_dir))
+}
+
+async fn supervise_async(cfg: &TrainConfig, run_dir: &Path) -> anyhow::Result<ExitCode> {
+    let bin_dir = std::env::current_exe()?
+        .parent()
+        .context("binary folder")?
+        .to_path_buf();
+    let (learner_bin, actor_bin) = (bin_dir.join("himaq-learner"), bin_dir.join("himaq-actor"));
+    for bin in [&learner_bin, &actor_bin] {
+        anyhow::ensure!(
+            bin.is_file(),
+            "{} is missing: build the workspace (cargo build --release --workspace --bins)",
+            bin.display()
+        );
+    }
+    let (mut interrupt, mut terminate_signal) = (
+        unix_signal(SignalKind::interrupt())?,
+        unix_signal(SignalKind::terminate())?,
+    );
+    let run_id = run_id();
+    let meta: CodebookMeta = serde_json::from_str(&std::fs::read_to_string(
+        cfg.train
+            .pretrained
+            .as_ref()
+            .context("pretrained")?
+            .join("checkpoints/codebook.json"),
+    )?)?;
+    let task = cfg.run.task;
+    let policy_params = PolicyNet::new(
+        task.obs_dim(),
+        meta.shape().policy_codes(),
+        cfg.train.hidden_dim,
+        tch::Device::Cpu,
+    )
+    .param_count();
+    let shape = RunShape {
+        actors: cfg.runtime.actors,
+        obs_dim: task.obs_dim(),
+        horizon: meta.horizon,
+        act_dim: task.act_dim(),
+        policy_params,
+    };
+    let node = transport::node("launcher")?;
+    let control = transport::ControlSender::new(&node, &run_id, &shape)?;
+    let health = transport::HeartbeatReceiver::new(&node, &run_id, &shape)?;
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
+
+    let mut learner = child_command(&learner_bin, None)
+        .arg("--run-dir")
+        .arg(run_dir)
+        .args(["--run-id", &run_id])
+        .spawn()
+        .context("starting the learner")?;
+    let spawn_actor = |slot: &mut ActorSlot| -> anyhow::Result<()> {
+        let core = cfg.runtime.pin_cores.then_some(slot.id as usize % cores);
+        let child = child_command(&actor_bin, core)
+            .arg("--run-dir")
+            .arg(run_dir)
+            .args([
+                "--run-id",
+                &run_id,
+                "--actor-id",
+                &slot.id.to_string(),
+                "--generation",
+                &slot.generation.to_string(),
+            ])
+            .spawn()
+            .with_context(|| format!("starting actor {}", slot.id))?;
+        tracing::info!(
+            actor = slot.id,
+            generation = slot.generation,
+            pid = child.id().unwrap_or(0),
+            "actor started"
+        );
+        slot.child = Some(child);
+        slot.started = Instant::now();
+        slot.last_heartbeat = Instant::now();
+        Ok(())
+    };
+    let mut actors: Vec<ActorSlot> = (0..cfg.runtime.actors as u32)
+        .map(|id| ActorSlot {
+            id,
+            child: None,
+            generation: 0,
+            restart_at: None,
+            backoff: Duration::from_millis(500),
+            last_heartbeat: Instant::now(),
+            started: Instant::now(),
+        })
+        .collect();
+    for slot in &mut actors {
+        spawn_actor(slot)?;
+    }
+
+    let timeout = Duration::from_millis(cfg.runtime.heartbeat_timeout_ms);
+    // A starting actor loads MuJoCo and its networks before its first heartbeat.
+    let startup_grace = timeout.max(Duration::from_secs(20));
+    let mut learner_status = None;
+    let mut tick = tokio::time::interval(TICK);
+    loop {
+        tokio::select! {
+            _ = tick.tick() => {}
+            _ = interrupt.recv() => { tracing::info!("Ctrl-C: stopping the run"); break; }
+            _ = terminate_signal.recv() => { tracing::info!("SIGTERM: stopping the run"); break; }
+        }
+        while let Some(beat) = health.try_recv()? {
+            if let Some(slot) = actors.iter_mut().find(|s| s.id == beat.actor_id) {
+                if slot
+                    .child
+                    .as_ref()
+                    .is_some_and(|c| c.id() == Some(beat.pid))
+                {
+                    slot.last_heartbeat = Instant::now();
+                }
+            }
+        }
+        if let Some(status) = learner.try_wait()? {
+            learner_status = Some(status);
+            break;
+        }
+        for slot in &mut actors {
+            let exited = match slot.child.as_mut() {
+                Some(child) => child.try_wait()?.map(|s| s.to_string()),
+                None => None,
+            };
+            let silent = slot.child.is_some()
+                && slot.last_heartbeat.elapsed() > timeout
+                && slot.started.elapsed() > startup_grace;
+            if let Some(status) = exited {
+                tracing::warn!(
+                    actor = slot.id,
+                    "actor exited ({status}); restarting in {:?}",
+                    slot.backoff
+                );
+            } else if silent {
+                tracing::warn!(
+                    actor = slot.id,
+                    "no heartbeat for {:?}: killing and restarting",
+                    slot.last_heartbeat.elapsed()
+                );
+                if let Some(mut child) = slot.child.take() {
+                    let _ = child.kill().await;
+                }
+            } else {
+                if slot.restart_at.is_some_and(|at| Instant::now() >= at) {
+                    slot.restart_at = None;
+                    slot.generation += 1;
+                    spawn_actor(slot)?;
+                } else if slot.child.is_some() && slot.started.elapsed() > Duration::from_secs(60) {
+                    slot.backoff = Duration::from_millis(500);
+                }
+                continue;
+            }
+            slot.child = None;
+            slot.restart_at = Some(Instant::now() + slot.backoff);
+            slot.backoff = (slot.backoff * 2).min(Duration::from_secs(10));
+        }
+    }
+
+    // Stop: actors first, then the learner (which checkpoints).
+    let _ = control.send(Control {
+        command: Control::STOP,
+        target: Control::ALL_ACTORS,
+        argument: 0,
+    });
+    for slot in &mut actors {
+        if let Some(child) = slot.child.as_mut() {
+            stop_with_grace(child, ACTOR_GRACE).await;
+        }
+    }
+    let learner_status = match learner_status {
+        Some(status) => status,
+        None => stop_with_grace(&mut learner, LEARNER_GRACE)
+            .await
+            .context("waiting for the learner")?,
+    };
+    drop((control, health));
+    node.try_cleanup_dead_nodes();
+    drop(node);
+    if learner_status.success() {
+        tracing::info!("run finished cleanly");
+        Ok(ExitCode::SUCCESS)
+    } else {
+        tracing::error!("the learner failed ({learner_status})");
+        Ok(ExitCode::FAILURE)
+    }
+}

@@ -1,0 +1,108 @@
+//! `himaq pretrain` end to end on the real door demos (HIMAQ_DEMOS; .ci/run sets
+//! it): the run folder, the checkpoint, and reproducibility.
+
+use std::path::{Path, PathBuf};
+
+use himaq_tests::{binary, run};
+
+fn door_demos() -> Option<PathBuf> {
+    let dir = std::env::var_os("HIMAQ_DEMOS").map(PathBuf::from);
+    if dir.is_none() {
+        eprintln!("HIMAQ_DEMOS is not set: skipping (.ci/run sets it)");
+    }
+    dir
+}
+
+fn pretrain(demos: &Path, out: &Path, levels: &str, seed: &str) -> String {
+    // Small networks and few epochs: this checks the pipeline, not the codebooks.
+    let (output, stdout, stderr) = run(binary("himaq")
+        .args([
+            "pretrain", "--task", "door", "--levels", levels, "--seed", seed, "--epochs", "6",
+            "--demos",
+        ])
+        .arg(demos)
+        .arg("--out")
+        .arg(out)
+        .args([
+            "--set",
+            "codebook.hidden_dim=32",
+            "--set",
+            "codebook.latent_dim=16",
+            "--set",
+            "codebook.precision=float32",
+        ]));
+    assert!(output.status.success(), "{stderr}");
+    stdout
+}
+
+#[test]
+fn pretrain_writes_a_complete_run_folder() {
+    let Some(demos) = door_demos() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("run");
+    assert_eq!(
+        pretrain(&demos, &out, "2", "1").trim(),
+        out.display().to_string()
+    );
+    for file in [
+        "config.toml",
+        "metrics.jsonl",
+        "summary.json",
+        "checkpoints/codebook.safetensors",
+        "checkpoints/codebook.json",
+        "plots/recon_mse.svg",
+        "plots/code_usage.svg",
+    ] {
+        assert!(out.join(file).is_file(), "{file} missing");
+    }
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(out.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 6);
+    assert!(lines[5]["reinit_level1"].as_u64().is_some() && lines[5]["level2"]["codes"] == 16);
+    // The reinitialisation at epoch 5 brings dead subaction codes back.
+    assert!(
+        lines[4]["level1"]["used"].as_u64().unwrap() > lines[3]["level1"]["used"].as_u64().unwrap()
+    );
+    let first = lines[0]["test_recon_mse"].as_f64().unwrap();
+    assert!(first.is_finite() && first > 0.0);
+    let config = std::fs::read_to_string(out.join("config.toml")).unwrap();
+    assert!(
+        config.contains("levels = 2") && config.contains("hidden_dim = 32"),
+        "{config}"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["train_episodes"].as_array().unwrap().len(), 22);
+    assert_eq!(summary["test_episodes"].as_array().unwrap().len(), 3);
+
+    // An existing run is never overwritten.
+    let (output, _, stderr) = run(binary("himaq")
+        .args(["pretrain", "--task", "door", "--epochs", "1", "--demos"])
+        .arg(&demos)
+        .arg("--out")
+        .arg(&out));
+    assert!(
+        !output.status.success() && stderr.contains("already holds a run"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn same_seed_same_codebooks() {
+    let Some(demos) = door_demos() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b, c) = (
+        tmp.path().join("a"),
+        tmp.path().join("b"),
+        tmp.path().join("c"),
+    );
+    pretrain(&demos, &a, "1", "10");
+    pretrain(&demos, &b, "1", "10");
+    pretrain(&demos, &c, "1", "100");
+    let weights = |dir: &Path| std::fs::read(dir.join("checkpoints/codebook.safetensors")).unwrap();
+    assert_eq!(weights(&a), weights(&b), "same seed, different codebooks");
+    assert_ne!(weights(&a), weights(&c));
+}

@@ -1,0 +1,248 @@
+//! The actor-learner runtime with real processes, real MuJoCo and real iceoryx2:
+//! a budgeted run, `kill -9` of an actor, Ctrl-C, `kill -9` of everything, and
+//! what each leaves in shared memory. The scenarios run one after another in one
+//! test because they look at machine-wide iceoryx2 files.
+
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use himaq_tests::{binary, run};
+use serde_json::Value;
+
+fn door_demos() -> Option<PathBuf> {
+    let dir = std::env::var_os("HIMAQ_DEMOS").map(PathBuf::from);
+    if dir.is_none() {
+        eprintln!("HIMAQ_DEMOS is not set: skipping (.ci/run sets it)");
+    }
+    dir
+}
+
+/// iceoryx2 service and node files, less the one global file it keeps.
+fn iceoryx2_files() -> Vec<PathBuf> {
+    let mut found = Vec::new();
+    for dir in ["/tmp/iceoryx2/services", "/tmp/iceoryx2/nodes"] {
+        if let Ok(entries) = std::fs::read_dir(dir) {
+            found.extend(entries.flatten().map(|e| e.path()));
+        }
+    }
+    if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+        found.extend(entries.flatten().map(|e| e.path()).filter(|p| {
+            let name = p.file_name().unwrap().to_string_lossy().into_owned();
+            name.starts_with("iox2_") && !name.ends_with(".global_mgmt")
+        }));
+    }
+    found
+}
+
+fn pretrain_tiny(demos: &Path, out: &Path) {
+    let (output, _, stderr) = run(binary("himaq")
+        .args(["pretrain", "--task", "door", "--epochs", "1", "--demos"])
+        .arg(demos)
+        .arg("--out")
+        .arg(out)
+        .args([
+            "--set",
+            "codebook.hidden_dim=32",
+            "--set",
+            "codebook.latent_dim=16",
+            "--set",
+            "codebook.precision=float32",
+        ]));
+    assert!(output.status.success(), "{stderr}");
+}
+
+fn train(pretrained: &Path, out: &Path, steps: u64, log: &Path) -> Child {
+    binary("himaq")
+        .args([
+            "train",
+            "--actors",
+            "2",
+            "--steps",
+            &steps.to_string(),
+            "--pretrained",
+        ])
+        .arg(pretrained)
+        .arg("--out")
+        .arg(out)
+        .args([
+            "--set",
+            "log.interval_s=0.5",
+            "--set",
+            "train.warmup_decisions=50",
+            "--set",
+            "runtime.publish_weights_every=20",
+        ])
+        .args([
+            "--set",
+            "train.hidden_dim=64",
+            "--set",
+            "train.batch_size=32",
+        ])
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(log).unwrap())
+        .spawn()
+        .unwrap()
+}
+
+fn last_metrics(run: &Path) -> Option<Value> {
+    let text = std::fs::read_to_string(run.join("metrics.jsonl")).ok()?;
+    serde_json::from_str(text.lines().last()?).ok()
+}
+
+fn wait_until(what: &str, timeout: Duration, mut done: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !done() {
+        assert!(start.elapsed() < timeout, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn wait_exit(child: &mut Child, timeout: Duration) -> std::process::ExitStatus {
+    let start = Instant::now();
+    loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            return status;
+        }
+        assert!(
+            start.elapsed() < timeout,
+            "process did not exit in {timeout:?}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn pids_of(pattern: &str) -> Vec<i32> {
+    let out = Command::new("pgrep")
+        .args(["-f", pattern])
+        .output()
+        .unwrap();
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| l.trim().parse().ok())
+        .collect()
+}
+
+fn read(path: &Path) -> String {
+    let mut text = String::new();
+    std::fs::File::open(path)
+        .unwrap()
+        .read_to_string(&mut text)
+        .unwrap();
+    text
+}
+
+fn check_clean_stream(metrics: &Value) {
+    assert_eq!(metrics["corrupt_transitions"], 0, "{metrics}");
+    assert_eq!(metrics["order_violations"], 0, "{metrics}");
+    for actor in ["0", "1"] {
+        assert!(
+            metrics["transitions_per_actor"][actor]
+                .as_u64()
+                .unwrap_or(0)
+                > 0,
+            "actor {actor} sent nothing: {metrics}"
+        );
+    }
+}
+
+#[test]
+fn runtime_scenarios() {
+    let Some(demos) = door_demos() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let pretrained = tmp.path().join("pretrain");
+    pretrain_tiny(&demos, &pretrained);
+    let files_before = iceoryx2_files();
+
+    // 1. A budgeted run: intact, ordered transitions from both actors; actors act
+    //    with published weights; the learner checkpoints; nothing is left behind.
+    let run1 = tmp.path().join("run1");
+    let log1 = tmp.path().join("run1.log");
+    let mut child = train(&pretrained, &run1, 400, &log1);
+    let status = wait_exit(&mut child, Duration::from_secs(240));
+    assert!(status.success(), "{}", read(&log1));
+    let metrics = last_metrics(&run1).expect("metrics");
+    check_clean_stream(&metrics);
+    for actor in ["0", "1"] {
+        assert!(
+            metrics["policy_version_per_actor"][actor].as_u64().unwrap() >= 2,
+            "actor {actor} never swapped weights in: {metrics}"
+        );
+    }
+    let state: Value =
+        serde_json::from_str(&read(&run1.join("checkpoints/learner_state.json"))).unwrap();
+    assert!(state["macro_decisions"].as_u64().unwrap() >= 400);
+    assert!(run1.join("checkpoints/policy.safetensors").is_file());
+    assert_eq!(
+        iceoryx2_files(),
+        files_before,
+        "a clean run left iceoryx2 files"
+    );
+
+    // 2. kill -9 of one actor mid-run: it is restarted, the learner keeps training
+    //    and drops the unfinished episode; then Ctrl-C stops everything with 0.
+    let run2 = tmp.path().join("run2");
+    let log2 = tmp.path().join("run2.log");
+    let mut child = train(&pretrained, &run2, 1_000_000, &log2);
+    wait_until("the first metrics", Duration::from_secs(120), || {
+        last_metrics(&run2).is_some_and(|m| m["macro_decisions"].as_u64() > Some(60))
+    });
+    let victim = pids_of(&format!(
+        "himaq-actor --run-dir {}.*--actor-id 0",
+        run2.display()
+    ));
+    assert_eq!(victim.len(), 1, "{victim:?}");
+    // SAFETY: a pid of our own child's child.
+    unsafe { libc::kill(victim[0], libc::SIGKILL) };
+    wait_until("the restart", Duration::from_secs(60), || {
+        read(&log2).contains("generation=1")
+    });
+    let after_restart = last_metrics(&run2).unwrap()["macro_decisions"]
+        .as_u64()
+        .unwrap();
+    wait_until("training to go on", Duration::from_secs(120), || {
+        last_metrics(&run2).is_some_and(|m| {
+            m["macro_decisions"].as_u64().unwrap() > after_restart + 60
+                && m["dropped_episodes"].as_u64() >= Some(1)
+        })
+    });
+    // SAFETY: our child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let status = wait_exit(&mut child, Duration::from_secs(90));
+    assert!(status.success(), "Ctrl-C exit: {status}\n{}", read(&log2));
+    check_clean_stream(&last_metrics(&run2).unwrap());
+    assert!(
+        run2.join("checkpoints/learner_state.json").is_file(),
+        "no checkpoint after Ctrl-C"
+    );
+    assert_eq!(iceoryx2_files(), files_before, "Ctrl-C left iceoryx2 files");
+
+    // 3. kill -9 of every process, then a new run starts and ends cleanly.
+    let run3 = tmp.path().join("run3");
+    let log3 = tmp.path().join("run3.log");
+    let mut child = train(&pretrained, &run3, 1_000_000, &log3);
+    wait_until("run 3 to train", Duration::from_secs(120), || {
+        last_metrics(&run3).is_some_and(|m| m["macro_decisions"].as_u64() > Some(30))
+    });
+    for pid in pids_of(&format!("--run-dir {}", run3.display())) {
+        // SAFETY: pids of our own run's processes.
+        unsafe { libc::kill(pid, libc::SIGKILL) };
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    wait_until("the killed run to be gone", Duration::from_secs(10), || {
+        pids_of(&format!("--run-dir {}", run3.display())).is_empty()
+    });
+    let run4 = tmp.path().join("run4");
+    let log4 = tmp.path().join("run4.log");
+    let mut child = train(&pretrained, &run4, 200, &log4);
+    let status = wait_exit(&mut child, Duration::from_secs(240));
+    assert!(status.success(), "{}", read(&log4));
+    check_clean_stream(&last_metrics(&run4).unwrap());
+    assert_eq!(
+        iceoryx2_files(),
+        files_before,
+        "stale files of the killed run remain"
+    );
+}
