@@ -89,6 +89,7 @@ fn run(args: &Args, cfg: &TrainConfig, stop: &Arc<AtomicBool>) -> anyhow::Result
     );
 
     let (mut paused, mut evaluate_left) = (false, 0u64);
+    let launcher = himaq_common::run_dir::ParentWatch::new();
     // Warm-up codes are counted by this actor's share of the run's budget.
     let warmup_share = cfg.train.warmup_decisions / cfg.runtime.actors.max(1) as u64;
     while !stop.load(Ordering::Relaxed) {
@@ -105,6 +106,10 @@ fn run(args: &Args, cfg: &TrainConfig, stop: &Arc<AtomicBool>) -> anyhow::Result
             }
         }
         vitals.record(&actor);
+        if !launcher.parent_alive() {
+            tracing::warn!(actor = args.actor_id, "the launcher is gone: stopping");
+            break;
+        }
         if paused || stop.load(Ordering::Relaxed) {
             std::thread::sleep(Duration::from_millis(5));
             continue;

@@ -13,12 +13,21 @@ pub const TRANSITION_MAGIC: u32 = 0x3151_4d48;
 /// "HMW1": marks a weights message.
 pub const WEIGHTS_MAGIC: u32 = 0x3157_4d48;
 
-/// FNV-1a, 64 bit: cheap, and enough to catch torn or corrupted messages.
+/// FNV-1a over 64-bit little-endian words (then the tail bytes): cheap enough for
+/// a policy's worth of weights on every broadcast, and enough to catch torn or
+/// corrupted messages.
 pub fn checksum(bytes: &[u8]) -> u64 {
+    const PRIME: u64 = 0x0100_0000_01b3;
     let mut hash: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in bytes {
+    let words = bytes.chunks_exact(8);
+    let tail = words.remainder();
+    for word in words {
+        hash ^= u64::from_le_bytes(word.try_into().unwrap());
+        hash = hash.wrapping_mul(PRIME);
+    }
+    for &b in tail {
         hash ^= u64::from(b);
-        hash = hash.wrapping_mul(0x0100_0000_01b3);
+        hash = hash.wrapping_mul(PRIME);
     }
     hash
 }

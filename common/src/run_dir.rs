@@ -117,3 +117,31 @@ mod tests {
         ));
     }
 }
+
+/// Watches the process that started this one: `himaq train` starts the learner
+/// and actors with a parent-death signal, and this is the second line of defence
+/// (a launcher that died without it reaching us reparents us to another process).
+pub struct ParentWatch {
+    parent: i32,
+}
+
+impl ParentWatch {
+    pub fn new() -> Self {
+        // SAFETY: getppid cannot fail.
+        Self {
+            parent: unsafe { libc::getppid() },
+        }
+    }
+
+    /// False once the original parent is gone.
+    pub fn parent_alive(&self) -> bool {
+        // SAFETY: as above.
+        unsafe { libc::getppid() == self.parent }
+    }
+}
+
+impl Default for ParentWatch {
+    fn default() -> Self {
+        Self::new()
+    }
+}

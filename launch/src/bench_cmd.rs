@@ -10,13 +10,41 @@ use himaq_common::config::{CodebookSection, Precision};
 use himaq_common::{reference, Task};
 use himaq_learner::bench as codebook_bench;
 
-use crate::cli::{BenchCodebookArgs, BenchCommand, BenchEnvArgs};
+use crate::cli::{BenchCodebookArgs, BenchCommand, BenchEnvArgs, BenchTransportArgs};
 
 pub fn run(command: &BenchCommand) -> anyhow::Result<ExitCode> {
     match command {
         BenchCommand::Env(args) => env(args),
         BenchCommand::Codebook(args) => codebook(args),
+        BenchCommand::Transport(args) => transport(args),
     }
+}
+
+fn transport(args: &BenchTransportArgs) -> anyhow::Result<ExitCode> {
+    let r = crate::bench_transport::run(args.seconds, args.repeats)?;
+    if args.json {
+        println!("{}", serde_json::to_string(&r)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    println!("transport overhead (door, one actor on core 0, learner draining on another thread):");
+    println!(
+        "  macro steps/s without publishing {:.1}, publishing {:.1}: ratio {:.3} (target >= 0.98)",
+        r.macro_steps_per_s_without_publishing, r.macro_steps_per_s_publishing, r.publishing_ratio
+    );
+    println!(
+        "weight broadcast ({} f32 parameters, publish -> swapped into the actor's policy), 1000 samples:",
+        r.weights_params
+    );
+    println!(
+        "  p50 {:.0} us, p99 {:.0} us, max {:.0} us (target p99 < 1000 us)",
+        r.weights_latency_p50_us, r.weights_latency_p99_us, r.weights_latency_max_us
+    );
+    println!("scaling (env steps/s, actors as threads pinned to cores 0 and 1):");
+    println!(
+        "  1 actor {:.0}, 2 actors {:.0}: {:.2}x (target >= 1.8x); 2 actors with the learner training {:.0} ({:.0} updates/s)",
+        r.env_steps_per_s_1_actor, r.env_steps_per_s_2_actors, r.scaling_2_over_1, r.env_steps_per_s_2_actors_learner_training, r.learner_updates_per_s
+    );
+    Ok(ExitCode::SUCCESS)
 }
 
 fn codebook(args: &BenchCodebookArgs) -> anyhow::Result<ExitCode> {

@@ -205,6 +205,21 @@ pub enum BenchCommand {
         after_help = "Example:\n  himaq bench codebook --threads 2 --epochs 3\n\nThe PyTorch side needs `scripts/setup.sh --with-torch-reference` (4.7 GB)."
     )]
     Codebook(BenchCodebookArgs),
+    /// The runtime's cost: publishing overhead, weight-broadcast latency, actor scaling.
+    #[command(after_help = "Example:\n  himaq bench transport --seconds 5")]
+    Transport(BenchTransportArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchTransportArgs {
+    /// Seconds per measured phase.
+    #[arg(long, default_value_t = 5.0)]
+    pub seconds: f64,
+    /// Interleaved repetitions of the overhead measurement (the best is kept).
+    #[arg(long, default_value_t = 3)]
+    pub repeats: usize,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]

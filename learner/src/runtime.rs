@@ -114,7 +114,12 @@ pub fn run(
     let (mut last_log, mut last_counts) = (Instant::now(), (0u64, 0u64, 0u64));
     let (mut lag_sum, mut lag_n, mut loss_sum, mut loss_n) = (0u64, 0u64, 0.0, 0u64);
     let (mut returns, mut successes, mut finals) = (Vec::new(), 0u64, 0u64);
+    let launcher = run_dir::ParentWatch::new();
     while !stop.load(Ordering::Relaxed) && counters.macro_decisions < cfg.train.macro_decisions {
+        if !launcher.parent_alive() {
+            tracing::warn!("the launcher is gone: checkpointing and stopping");
+            break;
+        }
         let mut got = 0;
         // Take what is waiting (bounded, so updates keep pace).
         while got < 256 {

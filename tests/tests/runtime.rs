@@ -53,8 +53,27 @@ fn pretrain_tiny(demos: &Path, out: &Path) {
     assert!(output.status.success(), "{stderr}");
 }
 
-fn train(pretrained: &Path, out: &Path, steps: u64, log: &Path) -> Child {
-    binary("himaq")
+/// A launcher that is stopped (SIGINT, then SIGKILL) when the test ends, also on
+/// a failed assertion, so no run outlives its test.
+struct Launcher(Child);
+
+impl Drop for Launcher {
+    fn drop(&mut self) {
+        if self.0.try_wait().ok().flatten().is_none() {
+            // SAFETY: our own child.
+            unsafe { libc::kill(self.0.id() as i32, libc::SIGINT) };
+            let deadline = Instant::now() + Duration::from_secs(20);
+            while self.0.try_wait().ok().flatten().is_none() && Instant::now() < deadline {
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+}
+
+fn train(pretrained: &Path, out: &Path, steps: u64, log: &Path) -> Launcher {
+    let child = binary("himaq")
         .args([
             "train",
             "--actors",
@@ -83,7 +102,8 @@ fn train(pretrained: &Path, out: &Path, steps: u64, log: &Path) -> Child {
         .stdout(Stdio::null())
         .stderr(std::fs::File::create(log).unwrap())
         .spawn()
-        .unwrap()
+        .unwrap();
+    Launcher(child)
 }
 
 fn last_metrics(run: &Path) -> Option<Value> {
@@ -160,7 +180,7 @@ fn runtime_scenarios() {
     let run1 = tmp.path().join("run1");
     let log1 = tmp.path().join("run1.log");
     let mut child = train(&pretrained, &run1, 400, &log1);
-    let status = wait_exit(&mut child, Duration::from_secs(240));
+    let status = wait_exit(&mut child.0, Duration::from_secs(240));
     assert!(status.success(), "{}", read(&log1));
     let metrics = last_metrics(&run1).expect("metrics");
     check_clean_stream(&metrics);
@@ -208,8 +228,8 @@ fn runtime_scenarios() {
         })
     });
     // SAFETY: our child.
-    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
-    let status = wait_exit(&mut child, Duration::from_secs(90));
+    unsafe { libc::kill(child.0.id() as i32, libc::SIGINT) };
+    let status = wait_exit(&mut child.0, Duration::from_secs(90));
     assert!(status.success(), "Ctrl-C exit: {status}\n{}", read(&log2));
     check_clean_stream(&last_metrics(&run2).unwrap());
     assert!(
@@ -229,15 +249,15 @@ fn runtime_scenarios() {
         // SAFETY: pids of our own run's processes.
         unsafe { libc::kill(pid, libc::SIGKILL) };
     }
-    let _ = child.kill();
-    let _ = child.wait();
+    let _ = child.0.kill();
+    let _ = child.0.wait();
     wait_until("the killed run to be gone", Duration::from_secs(10), || {
         pids_of(&format!("--run-dir {}", run3.display())).is_empty()
     });
     let run4 = tmp.path().join("run4");
     let log4 = tmp.path().join("run4.log");
     let mut child = train(&pretrained, &run4, 200, &log4);
-    let status = wait_exit(&mut child, Duration::from_secs(240));
+    let status = wait_exit(&mut child.0, Duration::from_secs(240));
     assert!(status.success(), "{}", read(&log4));
     check_clean_stream(&last_metrics(&run4).unwrap());
     assert_eq!(
