@@ -245,3 +245,51 @@ fn save_checkpoint(
     tracing::info!("checkpoint written to {}", dir.display());
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use himaq_common::messages::TransitionFlags;
+
+    fn t(actor_id: u32, episode_id: u64, step: u32, ended: bool) -> Transition {
+        Transition {
+            actor_id,
+            episode_id,
+            step,
+            code: 0,
+            policy_version: 0,
+            reward: 0.0,
+            flags: TransitionFlags {
+                time_limit: ended,
+                ..Default::default()
+            },
+            executed: 1,
+            horizon: 1,
+            state: vec![0.0],
+            next_state: vec![0.0],
+            actions: vec![0.0],
+        }
+    }
+
+    #[test]
+    fn order_checks_and_dropped_episodes() {
+        let (mut streams, mut c) = (HashMap::new(), LearnerCounters::default());
+        for tr in [
+            t(0, 1, 0, false),
+            t(1, 9, 0, false),
+            t(0, 1, 1, true),
+            t(0, 2, 0, false),
+            t(1, 9, 1, false),
+        ] {
+            check_order(&mut streams, &mut c, &tr);
+        }
+        assert_eq!((c.order_violations, c.dropped_episodes), (0, 0));
+        // Actor 1 restarted: a new episode while 9 was open drops 9.
+        check_order(&mut streams, &mut c, &t(1, 100, 0, false));
+        assert_eq!(c.dropped_episodes, 1);
+        // A gap inside an episode, and an episode that does not start at 0.
+        check_order(&mut streams, &mut c, &t(0, 2, 2, false));
+        check_order(&mut streams, &mut c, &t(1, 101, 3, false));
+        assert_eq!(c.order_violations, 2);
+    }
+}
