@@ -18,6 +18,7 @@ pub mod config;
 pub mod demos;
 pub mod logging;
 pub mod messages;
+pub mod nets;
 pub mod plot;
 pub mod policy;
 pub mod reference;

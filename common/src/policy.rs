@@ -5,6 +5,8 @@ use rand::Rng;
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
+use crate::nets::mlp;
+
 pub struct PolicyNet {
     pub vs: nn::VarStore,
     net: nn::Sequential,
@@ -16,27 +18,7 @@ impl PolicyNet {
     pub fn new(obs_dim: usize, codes: usize, hidden: usize, device: Device) -> Self {
         let vs = nn::VarStore::new(device);
         let root = vs.root();
-        let net = nn::seq()
-            .add(nn::linear(
-                &root / "0",
-                obs_dim as i64,
-                hidden as i64,
-                Default::default(),
-            ))
-            .add_fn(|x| x.relu())
-            .add(nn::linear(
-                &root / "2",
-                hidden as i64,
-                hidden as i64,
-                Default::default(),
-            ))
-            .add_fn(|x| x.relu())
-            .add(nn::linear(
-                &root / "4",
-                hidden as i64,
-                codes as i64,
-                Default::default(),
-            ));
+        let net = mlp(root, obs_dim, hidden, codes);
         Self {
             vs,
             net,

@@ -37,3 +37,13 @@ pub fn run(cmd: &mut Command) -> (Output, String, String) {
     let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
     (output, stdout, stderr)
 }
+
+/// The real door demonstrations' folder from `HIMAQ_DEMOS` (.ci/run sets it);
+/// None, with a note, where it is not set, and the test skips.
+pub fn door_demos() -> Option<PathBuf> {
+    let dir = std::env::var_os("HIMAQ_DEMOS").map(PathBuf::from);
+    if dir.is_none() {
+        eprintln!("HIMAQ_DEMOS is not set: skipping (.ci/run sets it)");
+    }
+    dir
+}

@@ -1,18 +1,9 @@
 //! `himaq demos inspect` and `himaq demos replay` on the real door demonstrations
 //! (HIMAQ_DEMOS; .ci/run sets it) and on bad input.
 
-use std::path::PathBuf;
 
-use himaq_tests::{binary, run};
+use himaq_tests::{binary, door_demos, run};
 use serde_json::Value;
-
-fn door_demos() -> Option<PathBuf> {
-    let dir = std::env::var_os("HIMAQ_DEMOS").map(PathBuf::from);
-    if dir.is_none() {
-        eprintln!("HIMAQ_DEMOS is not set: skipping (.ci/run sets it)");
-    }
-    dir
-}
 
 fn json_of(args: &[&str], demos: &std::path::Path) -> Value {
     let (output, stdout, stderr) = run(binary("himaq")

@@ -1,17 +1,9 @@
 //! `himaq pretrain` end to end on the real door demos (HIMAQ_DEMOS; .ci/run sets
 //! it): the run folder, the checkpoint, and reproducibility.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-use himaq_tests::{binary, run};
-
-fn door_demos() -> Option<PathBuf> {
-    let dir = std::env::var_os("HIMAQ_DEMOS").map(PathBuf::from);
-    if dir.is_none() {
-        eprintln!("HIMAQ_DEMOS is not set: skipping (.ci/run sets it)");
-    }
-    dir
-}
+use himaq_tests::{binary, door_demos, run};
 
 fn pretrain(demos: &Path, out: &Path, levels: &str, seed: &str) -> String {
     // Small networks and few epochs: this checks the pipeline, not the codebooks.

@@ -8,16 +8,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use himaq_tests::{binary, run};
+use himaq_tests::{binary, door_demos, run};
 use serde_json::Value;
-
-fn door_demos() -> Option<PathBuf> {
-    let dir = std::env::var_os("HIMAQ_DEMOS").map(PathBuf::from);
-    if dir.is_none() {
-        eprintln!("HIMAQ_DEMOS is not set: skipping (.ci/run sets it)");
-    }
-    dir
-}
 
 /// iceoryx2 service and node files, less the one global file it keeps.
 fn iceoryx2_files() -> Vec<PathBuf> {

@@ -1,6 +1,8 @@
 //! Networks and codebooks.
 
 use tch::nn::{self, Module};
+
+use crate::nets::mlp;
 use tch::{Device, Kind, Tensor};
 
 use crate::config::{CodebookSection, DecoderInput, Precision};
@@ -84,30 +86,6 @@ pub struct Quantized {
     pub i2: Option<Tensor>,
     /// The decoder's latent input with straight-through gradients to the encoder.
     pub decoder_latent: Tensor,
-}
-
-fn mlp(path: nn::Path, input: usize, hidden: usize, output: usize) -> nn::Sequential {
-    nn::seq()
-        .add(nn::linear(
-            &path / "0",
-            input as i64,
-            hidden as i64,
-            Default::default(),
-        ))
-        .add_fn(|x| x.relu())
-        .add(nn::linear(
-            &path / "2",
-            hidden as i64,
-            hidden as i64,
-            Default::default(),
-        ))
-        .add_fn(|x| x.relu())
-        .add(nn::linear(
-            &path / "4",
-            hidden as i64,
-            output as i64,
-            Default::default(),
-        ))
 }
 
 /// Index of the nearest row of `codebook` for each row of `x` (squared Euclidean).
