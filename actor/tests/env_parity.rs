@@ -3,9 +3,6 @@
 //! state and the same 200 random actions give the same qpos, qvel, observations,
 //! rewards and goal flags, to 1e-9.
 
-use std::io::Write;
-use std::process::{Command, Stdio};
-
 use himaq_actor::assets;
 use himaq_actor::env::{AdroitEnv, TaskFields};
 use himaq_common::reference;
@@ -29,26 +26,8 @@ fn fields_json(fields: &TaskFields) -> Value {
 }
 
 fn python_rollout(request: &Value) -> Value {
-    let mut child = Command::new(reference::reference_python())
-        .arg(reference::reference_script("adroit_rollout.py"))
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("reference python runs (scripts/setup.sh installs it)");
-    child
-        .stdin
-        .take()
-        .unwrap()
-        .write_all(request.to_string().as_bytes())
-        .unwrap();
-    let output = child.wait_with_output().unwrap();
-    assert!(
-        output.status.success(),
-        "reference failed: {}",
-        String::from_utf8_lossy(&output.stderr)
-    );
-    serde_json::from_slice(&output.stdout).unwrap()
+    reference::run_script("adroit_rollout.py", &request.to_string())
+        .expect("reference rollout (scripts/setup.sh installs it)")
 }
 
 fn close(what: &str, step: usize, ours: &[f64], theirs: &Value) -> f64 {

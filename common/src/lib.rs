@@ -7,6 +7,7 @@
 //! - [`transport`]: the run's iceoryx2 services;
 //! - [`torch_runtime`]: libtorch facts and device selection;
 //! - [`demos`]: finding and loading demonstration files;
+//! - [`metrics`]: human-likeness distances (DTW today);
 //! - [`messages`]: what crosses process boundaries, and its wire layouts;
 //! - [`policy`]: the policy over codes and its flat parameters;
 //! - [`plot`]: SVG line plots for run folders;
@@ -18,6 +19,7 @@ pub mod config;
 pub mod demos;
 pub mod logging;
 pub mod messages;
+pub mod metrics;
 pub mod nets;
 pub mod plot;
 pub mod policy;

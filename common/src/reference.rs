@@ -35,3 +35,34 @@ pub fn torch_python() -> PathBuf {
             cache.join("venv-torch/bin/python")
         })
 }
+
+/// Runs a reference script with `input` on stdin; returns its stdout as JSON.
+pub fn run_script(name: &str, input: &str) -> Result<serde_json::Value, String> {
+    use std::io::Write;
+    let mut child = std::process::Command::new(reference_python())
+        .arg(reference_script(name))
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .map_err(|e| {
+            format!(
+                "cannot start {}: {e} (scripts/setup.sh installs it)",
+                reference_python().display()
+            )
+        })?;
+    child
+        .stdin
+        .take()
+        .expect("piped")
+        .write_all(input.as_bytes())
+        .map_err(|e| e.to_string())?;
+    let out = child.wait_with_output().map_err(|e| e.to_string())?;
+    if !out.status.success() {
+        return Err(format!(
+            "{name} failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        ));
+    }
+    serde_json::from_slice(&out.stdout).map_err(|e| format!("{name} printed no JSON: {e}"))
+}

@@ -10,14 +10,66 @@ use himaq_common::config::{CodebookSection, Precision};
 use himaq_common::{reference, Task};
 use himaq_learner::bench as codebook_bench;
 
-use crate::cli::{BenchCodebookArgs, BenchCommand, BenchEnvArgs, BenchTransportArgs};
+use crate::cli::{
+    BenchCodebookArgs, BenchCommand, BenchEnvArgs, BenchMetricsArgs, BenchTransportArgs,
+};
 
 pub fn run(command: &BenchCommand) -> anyhow::Result<ExitCode> {
     match command {
         BenchCommand::Env(args) => env(args),
         BenchCommand::Codebook(args) => codebook(args),
         BenchCommand::Transport(args) => transport(args),
+        BenchCommand::Metrics(args) => metrics(args),
     }
+}
+
+fn metrics(args: &BenchMetricsArgs) -> anyhow::Result<ExitCode> {
+    use himaq_common::metrics::{dtw_exact, fastdtw};
+    use rand::{Rng, SeedableRng};
+    let (n, m, dim) = (200, 270, 39);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    let mut walk = |steps: usize| {
+        let mut x = vec![0.0f64; dim];
+        (0..steps)
+            .flat_map(|_| {
+                x.iter_mut().for_each(|v| *v += rng.gen_range(-0.1..0.1));
+                x.clone()
+            })
+            .collect::<Vec<f64>>()
+    };
+    let pairs: Vec<(Vec<f64>, Vec<f64>)> = (0..args.pairs).map(|_| (walk(n), walk(m))).collect();
+    let time = |f: &dyn Fn(&[f64], &[f64]) -> f64| {
+        let start = std::time::Instant::now();
+        for _ in 0..args.repeats {
+            for (a, b) in &pairs {
+                std::hint::black_box(f(a, b));
+            }
+        }
+        start.elapsed().as_secs_f64() / (args.repeats * pairs.len()) as f64
+    };
+    let rust_fast = time(&|a, b| fastdtw(a, b, dim, 1).expect("valid"));
+    let rust_exact = time(&|a, b| dtw_exact(a, b, dim, None).expect("valid"));
+    let rows = |x: &[f64]| x.chunks(dim).map(|r| r.to_vec()).collect::<Vec<_>>();
+    let request = serde_json::json!({
+        "pairs": pairs.iter().map(|(a, b)| (rows(a), rows(b))).collect::<Vec<_>>(), "repeats": args.repeats,
+    });
+    let python = reference::run_script("bench_metrics.py", &request.to_string()).and_then(|v| {
+        v["fastdtw_s"]
+            .as_f64()
+            .ok_or_else(|| "no figure".to_string())
+    });
+    println!(
+        "DTW, {n} x {m} steps, {dim} dims, {} pairs x {} repeats (seconds per distance)",
+        args.pairs, args.repeats
+    );
+    println!("  rust exact DTW     {:.5}", rust_exact);
+    println!("  rust fastdtw mode  {:.5}", rust_fast);
+    match python {
+        Ok(p) => println!("  python fastdtw     {p:.5}   -> rust fastdtw mode {:.1}x faster, rust exact {:.1}x faster", p / rust_fast, p / rust_exact),
+        Err(err) => println!("  python fastdtw     -   ({err})"),
+    }
+    println!("  EMD vs ot.emd2: not measured yet (the exact EMD solver has not landed)");
+    Ok(ExitCode::SUCCESS)
 }
 
 fn transport(args: &BenchTransportArgs) -> anyhow::Result<ExitCode> {

@@ -208,6 +208,18 @@ pub enum BenchCommand {
     /// The runtime's cost: publishing overhead, weight-broadcast latency, actor scaling.
     #[command(after_help = "Example:\n  himaq bench transport --seconds 5")]
     Transport(BenchTransportArgs),
+    /// Human-likeness distances: Rust vs the Python `fastdtw` on the same inputs.
+    #[command(after_help = "Example:\n  himaq bench metrics --pairs 6")]
+    Metrics(BenchMetricsArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchMetricsArgs {
+    /// Trajectory pairs (agent episode of 200 steps vs a 270-step demo, 39 dims).
+    #[arg(long, default_value_t = 6)]
+    pub pairs: usize,
+    #[arg(long, default_value_t = 3)]
+    pub repeats: usize,
 }
 
 #[derive(Debug, Args)]

@@ -24,3 +24,10 @@ fn env_bench_prints_every_variant() {
         assert!(row[key].as_f64().unwrap() > 0.0, "{key}: {row}");
     }
 }
+
+#[test]
+fn metrics_bench_compares_with_fastdtw() {
+    let (output, stdout, stderr) = run(binary("himaq").args(["bench", "metrics", "--pairs", "1", "--repeats", "1"]));
+    assert!(output.status.success(), "{stderr}");
+    assert!(stdout.contains("rust fastdtw mode") && stdout.contains("faster"), "{stdout}");
+}

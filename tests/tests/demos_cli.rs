@@ -1,7 +1,6 @@
 //! `himaq demos inspect` and `himaq demos replay` on the real door demonstrations
 //! (HIMAQ_DEMOS; .ci/run sets it) and on bad input.
 
-
 use himaq_tests::{binary, door_demos, run};
 use serde_json::Value;
 

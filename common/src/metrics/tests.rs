@@ -1,0 +1,92 @@
+use rand::{Rng, SeedableRng};
+
+use super::*;
+use crate::reference;
+
+fn random_walk(rng: &mut impl Rng, steps: usize, dim: usize) -> Vec<f64> {
+    let mut x = vec![0.0; dim];
+    let mut out = Vec::with_capacity(steps * dim);
+    for _ in 0..steps {
+        for v in &mut x {
+            *v += rng.gen_range(-0.1..0.1);
+        }
+        out.extend_from_slice(&x);
+    }
+    out
+}
+
+fn reference_distances(a: &[f64], b: &[f64], dim: usize) -> (f64, f64) {
+    let rows = |x: &[f64]| x.chunks(dim).map(|r| r.to_vec()).collect::<Vec<_>>();
+    let request = serde_json::json!({ "a": rows(a), "b": rows(b) });
+    let v = reference::run_script("dtw_reference.py", &request.to_string()).unwrap();
+    (v["exact"].as_f64().unwrap(), v["fastdtw"].as_f64().unwrap())
+}
+
+fn close(ours: f64, theirs: f64, what: &str) {
+    assert!(
+        (ours - theirs).abs() <= 1e-9 * theirs.abs().max(1.0),
+        "{what}: ours {ours}, reference {theirs}"
+    );
+}
+
+/// Real sizes: agent episodes of 100-300 steps against demos of 223-300 steps,
+/// 24 to 46 dimensions.
+#[test]
+fn dtw_matches_the_python_references() {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    for (n, m, dim) in [
+        (100, 223, 24),
+        (200, 270, 39),
+        (300, 300, 46),
+        (137, 251, 28),
+    ] {
+        let (a, b) = (random_walk(&mut rng, n, dim), random_walk(&mut rng, m, dim));
+        let (exact, fast) = reference_distances(&a, &b, dim);
+        close(dtw_exact(&a, &b, dim, None).unwrap(), exact, "exact DTW");
+        close(fastdtw(&a, &b, dim, 1).unwrap(), fast, "fastdtw");
+        assert!(
+            fast >= exact - 1e-9,
+            "fastdtw is an upper bound of exact DTW"
+        );
+    }
+}
+
+#[test]
+fn exact_dtw_basics() {
+    let a = [0.0, 1.0, 2.0, 3.0];
+    assert_eq!(dtw_exact(&a, &a, 1, None).unwrap(), 0.0);
+    // [0, 1, 2, 3] against [0, 3]: 0-0, 1-0 or 1-3, ... best total 1 + 1 = 2.
+    assert_eq!(dtw_exact(&a, &[0.0, 3.0], 1, None).unwrap(), 2.0);
+    assert_eq!(dtw_exact(&a, &[0.0, 3.0], 1, Some(1)).unwrap(), 2.0);
+    // A band too narrow to connect the corners.
+    assert_eq!(
+        dtw_exact(&a, &[0.0, 3.0], 1, Some(0)).unwrap(),
+        f64::INFINITY
+    );
+    let wide = dtw_exact(&a, &[5.0, 5.0, 5.0, 5.0], 1, Some(1)).unwrap();
+    assert_eq!(wide, 5.0 + 4.0 + 3.0 + 2.0);
+}
+
+#[test]
+fn bad_inputs_are_errors_not_numbers() {
+    assert_eq!(
+        dtw_exact(&[], &[1.0], 1, None),
+        Err(MetricError::Empty { which: "first" })
+    );
+    assert_eq!(
+        fastdtw(&[1.0, 2.0, 3.0], &[1.0, 2.0], 2, 1),
+        Err(MetricError::Ragged {
+            which: "first",
+            len: 3,
+            dim: 2
+        })
+    );
+    assert_eq!(
+        dtw_exact(&[1.0, f64::NAN], &[1.0, 2.0], 1, None),
+        Err(MetricError::NonFinite {
+            which: "first",
+            step: 1
+        })
+    );
+    assert_eq!(fastdtw(&[1.0], &[1.0], 0, 1), Err(MetricError::ZeroDim));
+}
