@@ -327,6 +327,26 @@ macro_rules! fixed_ports {
                     .map_err(|e| ipc_err(concat!("send ", $service))(&e))?;
                 Ok(())
             }
+
+            /// Sends from a fresh publisher: waits `settle` for the subscribers
+            /// to connect first (a new publisher's samples reach only connected
+            /// subscribers). Returns how many received it.
+            pub fn send_when_connected(
+                &self,
+                message: $ty,
+                settle: Duration,
+            ) -> Result<usize, TransportError> {
+                let started = std::time::Instant::now();
+                while started.elapsed() < settle {
+                    self.publisher
+                        .update_connections()
+                        .map_err(|e| ipc_err("update connections")(&e))?;
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+                self.publisher
+                    .send_copy(message)
+                    .map_err(|e| ipc_err(concat!("send ", $service))(&e))
+            }
         }
 
         pub struct $receiver {

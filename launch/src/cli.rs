@@ -61,6 +61,11 @@ pub enum Command {
         after_help = "Examples:\n  himaq train                                   # HiMAQ+RLPD on door, one actor per core\n  himaq train --actors 2 --steps 20000 --pretrained runs/door-pretrain-l2-s1-...\n\nCtrl-C stops the actors, lets the learner checkpoint, and exits 0."
     )]
     Train(TrainArgs),
+    /// Send a control command to the actors of a live run.
+    #[command(
+        after_help = "Examples:\n  himaq control runs/door-rlpd-l2-s1-... pause\n  himaq control runs/door-rlpd-l2-s1-... evaluate --episodes 10"
+    )]
+    Control(ControlArgs),
     /// Train the macro-action codebooks from demonstrations; writes a run folder.
     #[command(
         after_help = "Examples:\n  himaq pretrain --task door --levels 2 --seed 1\n  himaq pretrain --task door --levels 1 --seed 10 --out runs/maq-door-s10\n  himaq pretrain --task pen --set codebook.horizon=8 --set codebook.alpha=2"
@@ -128,6 +133,28 @@ impl PretrainArgs {
 /// A TOML string literal (paths may hold characters TOML would misread).
 fn toml_string(text: &str) -> String {
     toml::Value::String(text.to_string()).to_string()
+}
+
+#[derive(Debug, Args)]
+pub struct ControlArgs {
+    /// The live run's folder.
+    pub run: PathBuf,
+    #[arg(value_enum)]
+    pub command: ControlVerb,
+    /// Episodes, for `evaluate` (deterministic policy, not used for learning).
+    #[arg(long, default_value_t = 10)]
+    pub episodes: u64,
+    /// One actor's id (default: all actors).
+    #[arg(long)]
+    pub actor: Option<u32>,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum ControlVerb {
+    Pause,
+    Resume,
+    Stop,
+    Evaluate,
 }
 
 #[derive(Debug, Args)]

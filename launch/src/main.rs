@@ -4,6 +4,7 @@ mod bench_cmd;
 mod bench_transport;
 mod cli;
 mod config_cmd;
+mod control_cmd;
 mod demos_cmd;
 mod doctor;
 mod pretrain_cmd;
@@ -22,6 +23,7 @@ fn main() -> std::process::ExitCode {
         cli::Command::Bench(args) => bench_cmd::run(&args),
         cli::Command::Pretrain(args) => pretrain_cmd::run(&args),
         cli::Command::Train(args) => train_cmd::run(&args),
+        cli::Command::Control(args) => control_cmd::run(&args),
     };
     match outcome {
         Ok(code) => code,

@@ -34,6 +34,8 @@ struct ActorSlot {
     backoff: Duration,
     last_heartbeat: Instant,
     started: Instant,
+    /// Stopped on purpose: not restarted.
+    finished: bool,
 }
 
 fn run_id() -> String {
@@ -83,6 +85,36 @@ async fn stop_with_grace(child: &mut Child, grace: Duration) -> Option<std::proc
     }
 }
 
+/// The sizes every process of a run opens its services with.
+pub fn run_shape(cfg: &TrainConfig) -> anyhow::Result<RunShape> {
+    let pretrained = cfg
+        .train
+        .pretrained
+        .as_ref()
+        .context("config.toml has no train.pretrained")?;
+    let meta: CodebookMeta = serde_json::from_str(&std::fs::read_to_string(
+        pretrained.join("checkpoints/codebook.json"),
+    )?)?;
+    let task = cfg.run.task;
+    let policy_params = PolicyNet::new(
+        task.obs_dim(),
+        meta.shape().policy_codes(),
+        cfg.train.hidden_dim,
+        tch::Device::Cpu,
+    )
+    .param_count();
+    Ok(RunShape {
+        actors: cfg.runtime.actors,
+        obs_dim: task.obs_dim(),
+        horizon: meta.horizon,
+        act_dim: task.act_dim(),
+        policy_params,
+    })
+}
+
+/// `<run>/runtime.json`: how to reach a live run (`himaq control` reads it).
+pub const RUNTIME_FILE: &str = "runtime.json";
+
 pub fn supervise(cfg: &TrainConfig, run_dir: &Path) -> anyhow::Result<ExitCode> {
     tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -108,30 +140,13 @@ async fn supervise_async(cfg: &TrainConfig, run_dir: &Path) -> anyhow::Result<Ex
         unix_signal(SignalKind::terminate())?,
     );
     let run_id = run_id();
-    let meta: CodebookMeta = serde_json::from_str(&std::fs::read_to_string(
-        cfg.train
-            .pretrained
-            .as_ref()
-            .context("pretrained")?
-            .join("checkpoints/codebook.json"),
-    )?)?;
-    let task = cfg.run.task;
-    let policy_params = PolicyNet::new(
-        task.obs_dim(),
-        meta.shape().policy_codes(),
-        cfg.train.hidden_dim,
-        tch::Device::Cpu,
-    )
-    .param_count();
-    let shape = RunShape {
-        actors: cfg.runtime.actors,
-        obs_dim: task.obs_dim(),
-        horizon: meta.horizon,
-        act_dim: task.act_dim(),
-        policy_params,
-    };
+    let shape = run_shape(cfg)?;
     let node = transport::node("launcher")?;
     let control = transport::ControlSender::new(&node, &run_id, &shape)?;
+    himaq_common::run_dir::write_atomically(
+        &run_dir.join(RUNTIME_FILE),
+        serde_json::json!({ "run_id": run_id, "launcher_pid": std::process::id(), "actors": cfg.runtime.actors }).to_string(),
+    )?;
     let health = transport::HeartbeatReceiver::new(&node, &run_id, &shape)?;
     let cores = std::thread::available_parallelism()
         .map(|n| n.get())
@@ -178,6 +193,7 @@ async fn supervise_async(cfg: &TrainConfig, run_dir: &Path) -> anyhow::Result<Ex
             backoff: Duration::from_millis(500),
             last_heartbeat: Instant::now(),
             started: Instant::now(),
+            finished: false,
         })
         .collect();
     for slot in &mut actors {
@@ -210,11 +226,22 @@ async fn supervise_async(cfg: &TrainConfig, run_dir: &Path) -> anyhow::Result<Ex
             learner_status = Some(status);
             break;
         }
+        if actors.iter().all(|slot| slot.finished) {
+            tracing::info!("every actor stopped: stopping the run");
+            break;
+        }
         for slot in &mut actors {
             let exited = match slot.child.as_mut() {
-                Some(child) => child.try_wait()?.map(|s| s.to_string()),
+                Some(child) => child.try_wait()?,
                 None => None,
             };
+            if exited.is_some_and(|status| status.success()) {
+                // A clean exit is an actor told to stop (`himaq control RUN stop`).
+                tracing::info!(actor = slot.id, "actor stopped");
+                slot.child = None;
+                slot.finished = true;
+                continue;
+            }
             let silent = slot.child.is_some()
                 && slot.last_heartbeat.elapsed() > timeout
                 && slot.started.elapsed() > startup_grace;

@@ -186,6 +186,7 @@ pub fn run(
             let record = serde_json::json!({
                 "step": counters.macro_decisions, "macro_decisions": counters.macro_decisions,
                 "env_steps": counters.env_steps, "episodes": counters.episodes, "updates": counters.updates,
+                "evaluation_episodes": counters.evaluation_episodes,
                 "return": if returns.is_empty() { serde_json::Value::Null } else { (returns.iter().sum::<f64>() / n_ep).into() },
                 "success_d4rl": if returns.is_empty() { serde_json::Value::Null } else { (successes as f64 / n_ep).into() },
                 "success_final": if returns.is_empty() { serde_json::Value::Null } else { (finals as f64 / n_ep).into() },

@@ -27,7 +27,11 @@ fn env_bench_prints_every_variant() {
 
 #[test]
 fn metrics_bench_compares_with_fastdtw() {
-    let (output, stdout, stderr) = run(binary("himaq").args(["bench", "metrics", "--pairs", "1", "--repeats", "1"]));
+    let (output, stdout, stderr) =
+        run(binary("himaq").args(["bench", "metrics", "--pairs", "1", "--repeats", "1"]));
     assert!(output.status.success(), "{stderr}");
-    assert!(stdout.contains("rust fastdtw mode") && stdout.contains("faster"), "{stdout}");
+    assert!(
+        stdout.contains("rust fastdtw mode") && stdout.contains("faster"),
+        "{stdout}"
+    );
 }

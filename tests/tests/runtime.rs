@@ -203,6 +203,36 @@ fn runtime_scenarios() {
     wait_until("the first metrics", Duration::from_secs(120), || {
         last_metrics(&run2).is_some_and(|m| m["macro_decisions"].as_u64() > Some(60))
     });
+    // Control: pause holds the actors, resume lets them go on, evaluate runs
+    // deterministic episodes that are not learnt from.
+    let control = |verb: &[&str]| {
+        let (output, stdout, stderr) = run(binary("himaq").arg("control").arg(&run2).args(verb));
+        assert!(
+            output.status.success() && stdout.contains("sent to 2 subscriber"),
+            "{verb:?}: {stdout}{stderr}"
+        );
+    };
+    control(&["pause"]);
+    std::thread::sleep(Duration::from_millis(1500));
+    let paused_at = last_metrics(&run2).unwrap()["macro_decisions"]
+        .as_u64()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(1500));
+    assert_eq!(
+        last_metrics(&run2).unwrap()["macro_decisions"]
+            .as_u64()
+            .unwrap(),
+        paused_at,
+        "paused actors went on"
+    );
+    control(&["resume"]);
+    control(&["evaluate", "--episodes", "1"]);
+    wait_until("the evaluation episodes", Duration::from_secs(120), || {
+        last_metrics(&run2).is_some_and(|m| {
+            m["evaluation_episodes"].as_u64() >= Some(2)
+                && m["macro_decisions"].as_u64().unwrap() > paused_at
+        })
+    });
     let victim = pids_of(&format!(
         "himaq-actor --run-dir {}.*--actor-id 0",
         run2.display()
