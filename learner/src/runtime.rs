@@ -11,12 +11,25 @@ use std::time::{Duration, Instant};
 use himaq_common::config::TrainConfig;
 use himaq_common::messages::Transition;
 use himaq_common::run_dir::{self, MetricsLog};
-use himaq_common::transport::{self, RunShape};
+use himaq_common::transport::{self, RunShape, TransportError};
 use rand::SeedableRng;
 use serde::Serialize;
 
 use crate::replay::Replay;
 use crate::update::Update;
+
+/// Why the learner loop stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum LearnerError {
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    #[error("writing the run folder: {0}")]
+    Io(#[from] std::io::Error),
+    #[error("saving the policy: {0}")]
+    Save(#[from] tch::TchError),
+    #[error("encoding the learner state: {0}")]
+    State(#[from] serde_json::Error),
+}
 
 /// Where each actor's stream stands, to check order and spot dropped episodes.
 #[derive(Debug, Default)]
@@ -94,7 +107,7 @@ pub fn run(
     shape: RunShape,
     mut update: impl Update,
     stop: &AtomicBool,
-) -> anyhow::Result<LearnerCounters> {
+) -> Result<LearnerCounters, LearnerError> {
     let node = transport::node("learner")?;
     let transitions = transport::TransitionReceiver::new(&node, run_id, &shape)?;
     let weights = transport::WeightsSender::new(&node, run_id, &shape)?;
@@ -235,7 +248,7 @@ fn save_checkpoint(
     run_dir: &Path,
     update: &impl Update,
     counters: &LearnerCounters,
-) -> anyhow::Result<()> {
+) -> Result<(), LearnerError> {
     let dir = run_dir.join("checkpoints");
     std::fs::create_dir_all(&dir)?;
     update.policy().vs.save(dir.join("policy.safetensors"))?;
