@@ -1,6 +1,6 @@
 //! Helpers for the integration tests: finding the built binaries and running them.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 /// The folder holding the workspace's binaries for the profile the tests were
@@ -46,4 +46,33 @@ pub fn door_demos() -> Option<PathBuf> {
         eprintln!("HIMAQ_DEMOS is not set: skipping (.ci/run sets it)");
     }
     dir
+}
+
+/// `himaq pretrain` on door with small networks (32 hidden, 16 latent, float32):
+/// enough to check pipelines, not to learn codebooks. Returns its stdout.
+pub fn pretrain_small(demos: &Path, out: &Path, levels: u8, seed: u64, epochs: usize) -> String {
+    let (output, stdout, stderr) = run(binary("himaq")
+        .args([
+            "pretrain",
+            "--task",
+            "door",
+            "--levels",
+            &levels.to_string(),
+            "--seed",
+            &seed.to_string(),
+        ])
+        .args(["--epochs", &epochs.to_string(), "--demos"])
+        .arg(demos)
+        .arg("--out")
+        .arg(out)
+        .args([
+            "--set",
+            "codebook.hidden_dim=32",
+            "--set",
+            "codebook.latent_dim=16",
+            "--set",
+            "codebook.precision=float32",
+        ]));
+    assert!(output.status.success(), "{stderr}");
+    stdout
 }

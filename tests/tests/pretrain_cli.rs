@@ -3,28 +3,10 @@
 
 use std::path::Path;
 
-use himaq_tests::{binary, door_demos, run};
+use himaq_tests::{binary, door_demos, pretrain_small, run};
 
-fn pretrain(demos: &Path, out: &Path, levels: &str, seed: &str) -> String {
-    // Small networks and few epochs: this checks the pipeline, not the codebooks.
-    let (output, stdout, stderr) = run(binary("himaq")
-        .args([
-            "pretrain", "--task", "door", "--levels", levels, "--seed", seed, "--epochs", "6",
-            "--demos",
-        ])
-        .arg(demos)
-        .arg("--out")
-        .arg(out)
-        .args([
-            "--set",
-            "codebook.hidden_dim=32",
-            "--set",
-            "codebook.latent_dim=16",
-            "--set",
-            "codebook.precision=float32",
-        ]));
-    assert!(output.status.success(), "{stderr}");
-    stdout
+fn pretrain(demos: &Path, out: &Path, levels: u8, seed: u64) -> String {
+    pretrain_small(demos, out, levels, seed, 6)
 }
 
 #[test]
@@ -33,7 +15,7 @@ fn pretrain_writes_a_complete_run_folder() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("run");
     assert_eq!(
-        pretrain(&demos, &out, "2", "1").trim(),
+        pretrain(&demos, &out, 2, 1).trim(),
         out.display().to_string()
     );
     for file in [
@@ -91,9 +73,9 @@ fn same_seed_same_codebooks() {
         tmp.path().join("b"),
         tmp.path().join("c"),
     );
-    pretrain(&demos, &a, "1", "10");
-    pretrain(&demos, &b, "1", "10");
-    pretrain(&demos, &c, "1", "100");
+    pretrain(&demos, &a, 1, 10);
+    pretrain(&demos, &b, 1, 10);
+    pretrain(&demos, &c, 1, 100);
     let weights = |dir: &Path| std::fs::read(dir.join("checkpoints/codebook.safetensors")).unwrap();
     assert_eq!(weights(&a), weights(&b), "same seed, different codebooks");
     assert_ne!(weights(&a), weights(&c));

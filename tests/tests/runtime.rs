@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use himaq_tests::{binary, door_demos, run};
+use himaq_tests::{binary, door_demos, pretrain_small, run};
 use serde_json::Value;
 
 /// iceoryx2 service and node files, less the one global file it keeps.
@@ -26,23 +26,6 @@ fn iceoryx2_files() -> Vec<PathBuf> {
         }));
     }
     found
-}
-
-fn pretrain_tiny(demos: &Path, out: &Path) {
-    let (output, _, stderr) = run(binary("himaq")
-        .args(["pretrain", "--task", "door", "--epochs", "1", "--demos"])
-        .arg(demos)
-        .arg("--out")
-        .arg(out)
-        .args([
-            "--set",
-            "codebook.hidden_dim=32",
-            "--set",
-            "codebook.latent_dim=16",
-            "--set",
-            "codebook.precision=float32",
-        ]));
-    assert!(output.status.success(), "{stderr}");
 }
 
 /// A launcher that is stopped (SIGINT, then SIGKILL) when the test ends, also on
@@ -167,7 +150,7 @@ fn runtime_scenarios() {
     let Some(demos) = door_demos() else { return };
     let tmp = tempfile::tempdir().unwrap();
     let pretrained = tmp.path().join("pretrain");
-    pretrain_tiny(&demos, &pretrained);
+    pretrain_small(&demos, &pretrained, 2, 1, 1);
     let files_before = iceoryx2_files();
 
     // 1. A budgeted run: intact, ordered transitions from both actors; actors act
