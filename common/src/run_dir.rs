@@ -93,31 +93,6 @@ pub fn write_atomically(path: &Path, text: impl AsRef<[u8]>) -> std::io::Result<
     fs::rename(tmp, path)
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn timestamp_shape() {
-        let t = timestamp();
-        assert_eq!(t.len(), 15);
-        assert_eq!(&t[8..9], "-");
-        assert!(t[..4].parse::<u32>().unwrap() >= 2024);
-    }
-
-    #[test]
-    fn an_existing_run_is_never_overwritten() {
-        let dir = tempfile::tempdir().unwrap();
-        let run = create(Some(&dir.path().join("r")), "x").unwrap();
-        assert!(run.join("checkpoints").is_dir());
-        fs::write(run.join("config.toml"), "").unwrap();
-        assert!(matches!(
-            create(Some(&run), "x"),
-            Err(RunDirError::Occupied(_))
-        ));
-    }
-}
-
 /// Watches the process that started this one: `himaq train` starts the learner
 /// and actors with a parent-death signal, and this is the second line of defence
 /// (a launcher that died without it reaching us reparents us to another process).
@@ -143,5 +118,30 @@ impl ParentWatch {
 impl Default for ParentWatch {
     fn default() -> Self {
         Self::new()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn timestamp_shape() {
+        let t = timestamp();
+        assert_eq!(t.len(), 15);
+        assert_eq!(&t[8..9], "-");
+        assert!(t[..4].parse::<u32>().unwrap() >= 2024);
+    }
+
+    #[test]
+    fn an_existing_run_is_never_overwritten() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = create(Some(&dir.path().join("r")), "x").unwrap();
+        assert!(run.join("checkpoints").is_dir());
+        fs::write(run.join("config.toml"), "").unwrap();
+        assert!(matches!(
+            create(Some(&run), "x"),
+            Err(RunDirError::Occupied(_))
+        ));
     }
 }

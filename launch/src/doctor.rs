@@ -167,6 +167,9 @@ fn check_iceoryx2() -> Check {
     }
 }
 
+/// "HIMAQ" in ASCII: the value the round trip sends.
+const DOCTOR_PROBE: u64 = 0x0048_494d_4151;
+
 fn iceoryx2_round_trip() -> Result<Duration, Box<dyn std::error::Error>> {
     use iceoryx2::prelude::*;
     // iceoryx2 notes on its console that it runs on default settings; only its
@@ -191,10 +194,10 @@ fn iceoryx2_round_trip() -> Result<Duration, Box<dyn std::error::Error>> {
     let publisher = pub_service.publisher_builder().create()?;
     let subscriber = sub_service.subscriber_builder().create()?;
     let started = std::time::Instant::now();
-    publisher.send_copy(0x4849_4d41_51u64)?;
+    publisher.send_copy(DOCTOR_PROBE)?;
     loop {
         if let Some(sample) = subscriber.receive()? {
-            if *sample != 0x4849_4d41_51 {
+            if *sample != DOCTOR_PROBE {
                 return Err(format!("received {} instead of the sent value", *sample).into());
             }
             return Ok(started.elapsed());

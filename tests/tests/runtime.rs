@@ -90,7 +90,7 @@ fn wait_until(what: &str, timeout: Duration, mut done: impl FnMut() -> bool) {
     let start = Instant::now();
     while !done() {
         assert!(start.elapsed() < timeout, "timed out waiting for {what}");
-        if start.elapsed().as_secs() % 10 == 0 && start.elapsed().subsec_millis() < 100 {
+        if start.elapsed().as_secs().is_multiple_of(10) && start.elapsed().subsec_millis() < 100 {
             eprintln!("still waiting for {what} ({:?})", start.elapsed());
         }
         std::thread::sleep(Duration::from_millis(100));

@@ -52,8 +52,8 @@ impl MacroVqVae {
         let mut commit = commit1.shallow_clone();
         let mut codebook = codebook1.shallow_clone();
         if let (Some(c2), Some(b2)) = (&commit2, &codebook2) {
-            commit = commit + c2;
-            codebook = codebook + b2;
+            commit += c2;
+            codebook += b2;
         }
         let total = &recon + commit * weights.commitment + codebook * weights.codebook;
         (

@@ -25,6 +25,9 @@ fn task_fields(task: Task) -> &'static [&'static str] {
     }
 }
 
+/// A dataset's shape and its values as f64.
+type Dataset = (Vec<usize>, Vec<f64>);
+
 struct Reader<'a> {
     path: &'a Path,
 }
@@ -38,11 +41,7 @@ impl Reader<'_> {
     }
 
     /// A dataset as (shape, f64 values); None when absent.
-    fn array(
-        &self,
-        group: &hdf5::Group,
-        name: &str,
-    ) -> Result<Option<(Vec<usize>, Vec<f64>)>, DemoLoadError> {
+    fn array(&self, group: &hdf5::Group, name: &str) -> Result<Option<Dataset>, DemoLoadError> {
         if !group.link_exists(name) {
             return Ok(None);
         }
@@ -64,11 +63,7 @@ impl Reader<'_> {
         Ok(Some((shape, values)))
     }
 
-    fn required(
-        &self,
-        group: &hdf5::Group,
-        name: &str,
-    ) -> Result<(Vec<usize>, Vec<f64>), DemoLoadError> {
+    fn required(&self, group: &hdf5::Group, name: &str) -> Result<Dataset, DemoLoadError> {
         self.array(group, name)?
             .ok_or_else(|| self.layout(format!("lacks the dataset `{name}`")))
     }

@@ -33,7 +33,7 @@ fn steps(which: &'static str, x: &[f64], dim: usize) -> Result<usize, MetricErro
     if x.is_empty() {
         return Err(MetricError::Empty { which });
     }
-    if x.len() % dim != 0 {
+    if !x.len().is_multiple_of(dim) {
         return Err(MetricError::Ragged {
             which,
             len: x.len(),
