@@ -49,12 +49,12 @@ impl MacroVqVae {
             ),
             None => (None, None),
         };
-        let mut commit = commit1.shallow_clone();
-        let mut codebook = codebook1.shallow_clone();
-        if let (Some(c2), Some(b2)) = (&commit2, &codebook2) {
-            commit += c2;
-            codebook += b2;
-        }
+        // Sums as new tensors: `+=` on a tch Tensor adds in place, which would
+        // fold level 2's terms into the level-1 tensors reported above.
+        let (commit, codebook) = match (&commit2, &codebook2) {
+            (Some(c2), Some(b2)) => (&commit1 + c2, &codebook1 + b2),
+            _ => (commit1.shallow_clone(), codebook1.shallow_clone()),
+        };
         let total = &recon + commit * weights.commitment + codebook * weights.codebook;
         (
             Losses {
