@@ -131,6 +131,15 @@ fn read(path: &Path) -> String {
     text
 }
 
+/// Files that appeared since `before` (stale files of older, killed runs may be
+/// cleaned meanwhile; they are not this test's).
+fn new_files(before: &[PathBuf]) -> Vec<PathBuf> {
+    iceoryx2_files()
+        .into_iter()
+        .filter(|f| !before.contains(f))
+        .collect()
+}
+
 fn check_clean_stream(metrics: &Value) {
     assert_eq!(metrics["corrupt_transitions"], 0, "{metrics}");
     assert_eq!(metrics["order_violations"], 0, "{metrics}");
@@ -173,8 +182,8 @@ fn runtime_scenarios() {
     assert!(state["macro_decisions"].as_u64().unwrap() >= 400);
     assert!(run1.join("checkpoints/policy.safetensors").is_file());
     assert_eq!(
-        iceoryx2_files(),
-        files_before,
+        new_files(&files_before),
+        Vec::<PathBuf>::new(),
         "a clean run left iceoryx2 files"
     );
 
@@ -244,7 +253,11 @@ fn runtime_scenarios() {
         run2.join("checkpoints/learner_state.json").is_file(),
         "no checkpoint after Ctrl-C"
     );
-    assert_eq!(iceoryx2_files(), files_before, "Ctrl-C left iceoryx2 files");
+    assert_eq!(
+        new_files(&files_before),
+        Vec::<PathBuf>::new(),
+        "Ctrl-C left iceoryx2 files"
+    );
 
     // 3. kill -9 of every process, then a new run starts and ends cleanly.
     let run3 = tmp.path().join("run3");
@@ -269,8 +282,8 @@ fn runtime_scenarios() {
     assert!(status.success(), "{}", read(&log4));
     check_clean_stream(&last_metrics(&run4).unwrap());
     assert_eq!(
-        iceoryx2_files(),
-        files_before,
+        new_files(&files_before),
+        Vec::<PathBuf>::new(),
         "stale files of the killed run remain"
     );
 }
