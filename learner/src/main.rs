@@ -29,7 +29,17 @@ fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     let cfg: TrainConfig = config::resolve(Some(&args.run_dir.join("config.toml")), &[])?;
     logging::init(&cfg.log);
-    himaq_common::torch_runtime::set_threads(cfg.run.torch_threads);
+    // libtorch's default (one thread per core) oversubscribes the cores the actors
+    // use: measured 292 vs 479 updates/s with 2 actors on 2 cores. Unless
+    // configured, the learner takes the cores the actors leave, at least one.
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
+    let threads = match cfg.run.torch_threads {
+        0 => cores.saturating_sub(cfg.runtime.actors).max(1),
+        n => n,
+    };
+    himaq_common::torch_runtime::set_threads(threads);
     let stop = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
         signal_hook::flag::register(signal, stop.clone())?;

@@ -128,11 +128,18 @@ pub fn run(
     let (mut lag_sum, mut lag_n, mut loss_sum, mut loss_n) = (0u64, 0u64, 0.0, 0u64);
     let (mut returns, mut successes, mut finals) = (Vec::new(), 0u64, 0u64);
     let launcher = run_dir::ParentWatch::new();
-    while !stop.load(Ordering::Relaxed) && counters.macro_decisions < cfg.train.macro_decisions {
-        if !launcher.parent_alive() {
-            tracing::warn!("the launcher is gone: checkpointing and stopping");
-            break;
-        }
+    loop {
+        // The last round only drains episode summaries and writes the final
+        // metrics line, so that a run always ends with one.
+        let finishing = stop.load(Ordering::Relaxed)
+            || counters.macro_decisions >= cfg.train.macro_decisions
+            || {
+                let gone = !launcher.parent_alive();
+                if gone {
+                    tracing::warn!("the launcher is gone: checkpointing and stopping");
+                }
+                gone
+            };
         let mut got = 0;
         // Take what is waiting (bounded, so updates keep pace).
         while got < 256 {
@@ -167,7 +174,7 @@ pub fn run(
             }
         }
         // One gradient step per macro transition (MAQ's ratio).
-        while counters.updates < counters.macro_decisions {
+        while !finishing && counters.updates < counters.macro_decisions {
             let Some(stats) = update.update(&replay, &mut rng) else {
                 break;
             };
@@ -192,8 +199,8 @@ pub fn run(
             successes += u64::from(summary.success_d4rl);
             finals += u64::from(summary.success_final);
         }
-        if last_log.elapsed() >= interval {
-            let dt = last_log.elapsed().as_secs_f64();
+        if finishing || last_log.elapsed() >= interval {
+            let dt = last_log.elapsed().as_secs_f64().max(1e-3);
             let (d0, e0, u0) = last_counts;
             let n_ep = returns.len().max(1) as f64;
             let record = serde_json::json!({
@@ -235,6 +242,9 @@ pub fn run(
             (lag_sum, lag_n, loss_sum, loss_n) = (0, 0, 0.0, 0);
             returns.clear();
             (successes, finals) = (0, 0);
+        }
+        if finishing {
+            break;
         }
         if got == 0 {
             std::thread::sleep(Duration::from_micros(200));

@@ -19,7 +19,9 @@ pub struct RunSection {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub out: Option<PathBuf>,
     pub device: DeviceChoice,
-    /// libtorch intra-op threads per process; 0 keeps libtorch's default.
+    /// libtorch intra-op threads per process; 0: libtorch's default, except the
+    /// learner of `himaq train`, which then takes the cores the actors leave (at
+    /// least one).
     pub torch_threads: usize,
 }
 
