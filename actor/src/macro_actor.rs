@@ -75,8 +75,8 @@ impl MacroActor {
         actor
     }
 
-    /// Episode ids are unique across actors and restarts of one actor id only if
-    /// the caller sets `first_episode` apart; ids carry the actor in the top bits.
+    /// The current episode's id: the actor id in the top bits, the episode number
+    /// below (a restarted actor continues numbering via `set_episode_index`).
     pub fn episode_id(&self) -> u64 {
         u64::from(self.actor_id) << 40 | self.episode_index
     }
@@ -171,7 +171,7 @@ impl MacroActor {
                 goal_steps: self.env.goal_steps() as u64,
                 episode_return: self.episode_return,
                 success_d4rl: u32::from(self.env.success_d4rl()),
-                success_final: u32::from(self.last_goal()),
+                success_final: u32::from(self.env.last_goal_achieved()),
                 unstable: u32::from(flags.unstable),
                 policy_version_pad: 0,
                 policy_version: self.policy_version,
@@ -185,9 +185,5 @@ impl MacroActor {
             transition,
             summary,
         })
-    }
-
-    fn last_goal(&self) -> bool {
-        self.env.last_goal_achieved()
     }
 }

@@ -66,3 +66,11 @@ pub fn run_script(name: &str, input: &str) -> Result<serde_json::Value, String> 
     }
     serde_json::from_slice(&out.stdout).map_err(|e| format!("{name} printed no JSON: {e}"))
 }
+
+/// A command running `code` (Python source) in the reference interpreter, with
+/// warnings off; the caller adds arguments.
+pub fn python_code(code: &str) -> std::process::Command {
+    let mut cmd = std::process::Command::new(reference_python());
+    cmd.args(["-W", "ignore", "-c", code]);
+    cmd
+}

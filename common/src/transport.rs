@@ -380,33 +380,3 @@ macro_rules! fixed_ports {
 fixed_ports!(ControlSender, ControlReceiver, Control, "control");
 fixed_ports!(HeartbeatSender, HeartbeatReceiver, Heartbeat, "health");
 fixed_ports!(EpisodeSender, EpisodeReceiver, EpisodeSummary, "episodes");
-
-/// iceoryx2's service and node files present now (in `/tmp/iceoryx2` and
-/// `/dev/shm`), less its one persistent global-management file: after a clean
-/// shutdown of every run, none remain.
-pub fn iceoryx2_files() -> Vec<std::path::PathBuf> {
-    let mut found: Vec<_> = walk(std::path::Path::new("/tmp/iceoryx2")).unwrap_or_default();
-    if let Ok(entries) = std::fs::read_dir("/dev/shm") {
-        found.extend(entries.flatten().map(|e| e.path()).filter(|p| {
-            let name = p
-                .file_name()
-                .map(|n| n.to_string_lossy().into_owned())
-                .unwrap_or_default();
-            name.starts_with("iox2_") && !name.ends_with(".global_mgmt")
-        }));
-    }
-    found
-}
-
-fn walk(dir: &std::path::Path) -> std::io::Result<Vec<std::path::PathBuf>> {
-    let mut out = Vec::new();
-    for entry in std::fs::read_dir(dir)? {
-        let path = entry?.path();
-        if path.is_dir() {
-            out.extend(walk(&path).unwrap_or_default());
-        } else {
-            out.push(path);
-        }
-    }
-    Ok(out)
-}

@@ -302,22 +302,13 @@ pub fn save(
     cfg: &PretrainConfig,
     dir: &Path,
 ) -> Result<(), PretrainError> {
-    let c = &cfg.codebook;
-    let meta = CodebookMeta {
-        task: cfg.run.task.name().into(),
-        seed: cfg.run.seed,
-        epochs: c.epochs,
-        obs_dim: cfg.run.task.obs_dim(),
-        act_dim: cfg.run.task.act_dim(),
-        horizon: c.horizon,
-        levels: c.levels,
-        k: c.k,
-        alpha: c.alpha,
-        latent_dim: c.latent_dim,
-        hidden_dim: c.hidden_dim,
-        decoder_input: c.decoder_input,
-        float64: c.precision == Precision::Float64,
-    };
+    // Described from the trained model itself, so the file cannot disagree with it.
+    let meta = CodebookMeta::describe(
+        cfg.run.task.name(),
+        cfg.run.seed,
+        cfg.codebook.epochs,
+        &pretrained.model.shape,
+    );
     pretrained.model.save(dir, &meta)?;
     Ok(())
 }

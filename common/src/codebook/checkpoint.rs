@@ -45,6 +45,25 @@ pub enum CodebookLoadError {
 }
 
 impl CodebookMeta {
+    /// The metadata of a model of `shape`, trained for `task` with `seed`.
+    pub fn describe(task: &str, seed: u64, epochs: usize, shape: &CodebookShape) -> Self {
+        Self {
+            task: task.to_string(),
+            seed,
+            epochs,
+            obs_dim: shape.obs_dim,
+            act_dim: shape.act_dim,
+            horizon: shape.horizon,
+            levels: shape.levels,
+            k: shape.k,
+            alpha: shape.alpha,
+            latent_dim: shape.latent_dim,
+            hidden_dim: shape.hidden_dim,
+            decoder_input: shape.decoder_input,
+            float64: shape.kind == Kind::Double,
+        }
+    }
+
     pub fn shape(&self) -> CodebookShape {
         CodebookShape {
             obs_dim: self.obs_dim,

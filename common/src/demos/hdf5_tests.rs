@@ -1,17 +1,12 @@
 //! The HDF5 readers on small files written by h5py in the D4RL and Minari layouts.
 
 use std::path::Path;
-use std::process::Command;
 
 use super::*;
 use crate::reference;
 
 fn python(script: &str, dir: &Path) {
-    let out = Command::new(reference::reference_python())
-        .args(["-c", script])
-        .arg(dir)
-        .output()
-        .unwrap();
+    let out = reference::python_code(script).arg(dir).output().unwrap();
     assert!(
         out.status.success(),
         "{}",

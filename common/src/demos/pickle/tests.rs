@@ -1,5 +1,3 @@
-use std::process::Command;
-
 use super::*;
 use crate::reference;
 
@@ -89,8 +87,7 @@ for proto, obj in cases.items():
     with open(f"{sys.argv[1]}/p{proto}.pickle", "wb") as f:
         pickle.dump(obj, f, protocol=proto)
 "#;
-    let status = Command::new(reference::reference_python())
-        .args(["-c", script])
+    let status = reference::python_code(script)
         .arg(dir.path())
         .status()
         .unwrap();
@@ -161,11 +158,7 @@ fn python_reads_what_himaq_writes() {
     write(&value, &mut bytes);
     std::fs::write(&path, bytes).unwrap();
     let script = "import pickle,sys; d=pickle.load(open(sys.argv[1],'rb')); a=d[0]['actions']; print(a.dtype, a.shape, repr(a.tolist()))";
-    let out = Command::new(reference::reference_python())
-        .args(["-W", "ignore", "-c", script])
-        .arg(&path)
-        .output()
-        .unwrap();
+    let out = reference::python_code(script).arg(&path).output().unwrap();
     assert!(
         out.status.success(),
         "{}",
