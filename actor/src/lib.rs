@@ -6,3 +6,4 @@ pub mod env;
 pub mod macro_actor;
 pub mod mujoco;
 pub mod replay;
+pub mod rollout;

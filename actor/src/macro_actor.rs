@@ -7,9 +7,9 @@ use himaq_common::messages::{EpisodeSummary, Transition, TransitionFlags};
 use himaq_common::policy::PolicyNet;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use tch::{Kind, Tensor};
 
 use crate::env::{AdroitEnv, EnvError, EpisodeEnd};
+use crate::rollout::{self, decode_macro, Rollout};
 
 /// A reproducible 64-bit seed from parts (SplitMix64 over each).
 pub fn derive_seed(parts: &[u64]) -> u64 {
@@ -95,6 +95,12 @@ impl MacroActor {
         self.episode_return = 0.0;
     }
 
+    /// One deterministic evaluation episode on `env` (not the training env, whose
+    /// episode goes on afterwards untouched), with this actor's current policy.
+    pub fn evaluate(&mut self, env: &mut AdroitEnv, seed: u64) -> Result<Rollout, EnvError> {
+        rollout::rollout(env, &self.codebook, &self.policy, seed, true, &mut self.rng)
+    }
+
     pub fn codes(&self) -> usize {
         self.codebook.shape.policy_codes()
     }
@@ -108,15 +114,8 @@ impl MacroActor {
         } else {
             self.policy.choose(&state, deterministic, &mut self.rng)
         };
-        let shape = &self.codebook.shape;
-        let (horizon, act_dim) = (shape.horizon, shape.act_dim);
-        let states = Tensor::from_slice(&state).to_kind(shape.kind).unsqueeze(0);
-        let macro_actions = self
-            .codebook
-            .decode_codes(&states, &Tensor::from_slice(&[code as i64]));
-        let macro_actions =
-            Vec::<f64>::try_from(macro_actions.to_kind(Kind::Double).flatten(0, -1))
-                .expect("decoded actions");
+        let (horizon, act_dim) = (self.codebook.shape.horizon, self.codebook.shape.act_dim);
+        let macro_actions = decode_macro(&self.codebook, &state, code);
 
         let mut actions = vec![0f32; horizon * act_dim];
         let (mut reward, mut executed, mut end) = (0.0, 0, None);

@@ -11,8 +11,9 @@ use clap::Parser;
 use himaq_actor::assets;
 use himaq_actor::env::AdroitEnv;
 use himaq_actor::macro_actor::MacroActor;
+use himaq_actor::rollout;
 use himaq_common::codebook::MacroVqVae;
-use himaq_common::config::TrainConfig;
+use himaq_common::config::{Algorithm, TrainConfig};
 use himaq_common::messages::{Control, Heartbeat};
 use himaq_common::policy::PolicyNet;
 use himaq_common::transport::{self, RunShape};
@@ -60,7 +61,8 @@ fn run(args: &Args, cfg: &TrainConfig, stop: &Arc<AtomicBool>) -> anyhow::Result
         .pretrained
         .as_ref()
         .context("config.toml has no train.pretrained")?;
-    let (codebook, _) = MacroVqVae::load(&pretrained.join("checkpoints"), Device::Cpu)?;
+    let (mut codebook, _) = MacroVqVae::load(&pretrained.join("checkpoints"), Device::Cpu)?;
+    codebook.shape.policy_over = cfg.train.policy_over;
     let task = cfg.run.task;
     let env = AdroitEnv::new(task, &assets::locate(cfg.data.assets.as_deref())?)?;
     let codes = codebook.shape.policy_codes();
@@ -88,10 +90,16 @@ fn run(args: &Args, cfg: &TrainConfig, stop: &Arc<AtomicBool>) -> anyhow::Result
         "acting on {task} with {codes} codes"
     );
 
-    let (mut paused, mut evaluate_left) = (false, 0u64);
+    let (mut paused, mut evaluate_left, mut evaluated) = (false, 0u64, 0u64);
     let launcher = himaq_common::run_dir::ParentWatch::new();
-    // Warm-up codes are counted by this actor's share of the run's budget.
-    let warmup_share = cfg.train.warmup_decisions / cfg.runtime.actors.max(1) as u64;
+    // Evaluation episodes run on their own env, so the training episode in
+    // progress goes on untouched afterwards.
+    let mut evaluation_env = AdroitEnv::new(task, &assets::locate(cfg.data.assets.as_deref())?)?;
+    // Before the learner's first weights: uniformly random codes (the warm-up,
+    // which the learner ends by publishing), or, for IQL, which learns offline
+    // first, nothing.
+    let act_before_weights = cfg.train.algo != Algorithm::Iql;
+    let actors = cfg.runtime.actors.max(1) as u64;
     while !stop.load(Ordering::Relaxed) {
         while let Some(command) = control.try_recv()? {
             if !command.applies_to(args.actor_id) {
@@ -101,7 +109,10 @@ fn run(args: &Args, cfg: &TrainConfig, stop: &Arc<AtomicBool>) -> anyhow::Result
                 Control::PAUSE => paused = true,
                 Control::RESUME => paused = false,
                 Control::STOP => stop.store(true, Ordering::Relaxed),
-                Control::EVALUATE => evaluate_left = command.argument,
+                Control::EVALUATE => {
+                    evaluate_left = command.argument;
+                    evaluated = 0;
+                }
                 _ => tracing::warn!("unknown control command {}", command.command),
             }
         }
@@ -114,29 +125,42 @@ fn run(args: &Args, cfg: &TrainConfig, stop: &Arc<AtomicBool>) -> anyhow::Result
             std::thread::sleep(Duration::from_millis(5));
             continue;
         }
-        // Newer weights are swapped in between macro steps, never waited for.
-        if let Some(new) = weights.try_latest()? {
-            match actor.policy.load_flat(&new.params) {
-                Ok(()) => actor.policy_version = new.version,
-                Err(err) => tracing::error!("ignoring weights v{}: {err}", new.version),
+        // Newer weights are swapped in between macro steps, never waited for;
+        // an evaluation keeps the weights it started with.
+        if evaluate_left == 0 || evaluated == 0 {
+            if let Some(new) = weights.try_latest()? {
+                match actor.policy.load_flat(&new.params) {
+                    Ok(()) => actor.policy_version = new.version,
+                    Err(err) => tracing::error!("ignoring weights v{}: {err}", new.version),
+                }
             }
         }
-        let evaluating = evaluate_left > 0;
-        let random = !evaluating && (actor.policy_version == 0 || actor.macro_steps < warmup_share);
-        let step = actor.step(random, evaluating)?;
-        if !evaluating {
-            // A full learner makes this wait: that is backpressure, not a hang.
-            vitals.waiting_on_learner.store(true, Ordering::Relaxed);
-            let sent = transitions.send(&step.transition);
-            vitals.waiting_on_learner.store(false, Ordering::Relaxed);
-            if stop.load(Ordering::Relaxed) {
-                break; // a transition cut off by the stop is not data of the run
-            }
-            sent?;
+        if evaluate_left > 0 {
+            // Episode i of a round goes to actor i mod actors: the same seeds
+            // every round, split across the actors.
+            let index = evaluated * actors + u64::from(args.actor_id);
+            let seed = rollout::evaluation_seed(cfg.run.seed, index);
+            let episode = actor.evaluate(&mut evaluation_env, seed)?;
+            episodes.send(episode.summary(args.actor_id, index, actor.policy_version))?;
+            evaluated += 1;
+            evaluate_left -= 1;
+            continue;
         }
+        if actor.policy_version == 0 && !act_before_weights {
+            std::thread::sleep(Duration::from_millis(5));
+            continue;
+        }
+        let step = actor.step(actor.policy_version == 0, false)?;
+        // A full learner makes this wait: that is backpressure, not a hang.
+        vitals.waiting_on_learner.store(true, Ordering::Relaxed);
+        let sent = transitions.send(&step.transition);
+        vitals.waiting_on_learner.store(false, Ordering::Relaxed);
+        if stop.load(Ordering::Relaxed) {
+            break; // a transition cut off by the stop is not data of the run
+        }
+        sent?;
         if let Some(summary) = step.summary {
             episodes.send(summary)?;
-            evaluate_left = evaluate_left.saturating_sub(u64::from(evaluating));
         }
     }
     tracing::info!(

@@ -12,6 +12,7 @@ pub struct PolicyNet {
     net: nn::Sequential,
     pub codes: usize,
     pub obs_dim: usize,
+    pub hidden: usize,
 }
 
 impl PolicyNet {
@@ -24,6 +25,7 @@ impl PolicyNet {
             net,
             codes,
             obs_dim,
+            hidden,
         }
     }
 

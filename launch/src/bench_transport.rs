@@ -20,8 +20,9 @@ use himaq_common::messages::Transition;
 use himaq_common::policy::PolicyNet;
 use himaq_common::transport::{self, RunShape};
 use himaq_common::Task;
+use himaq_learner::algos::discrete_sac::DiscreteSac;
+use himaq_learner::algos::{Algorithm, Data};
 use himaq_learner::replay::Replay;
-use himaq_learner::update::{BehaviourUpdate, Update};
 use rand::SeedableRng;
 use serde::Serialize;
 use tch::Device;
@@ -208,10 +209,13 @@ fn scaling(actors: usize, seconds: f64, learner: bool) -> anyhow::Result<(f64, f
         let (stop, start_line) = (stop.clone(), start_line.clone());
         std::thread::spawn(move || -> u64 {
             let cfg = TrainConfig::default();
-            let mut update = BehaviourUpdate::new(
+            // The learner's real update: MAQ's RLPD (discrete SAC, 64 + 64).
+            let mut update = DiscreteSac::new(
+                &cfg.sac,
+                cfg.rlpd.human_fraction,
+                cfg.train.gamma,
                 PolicyNet::new(39, 64, 256, Device::Cpu),
-                3e-4,
-                cfg.train.batch_size,
+                Device::Cpu,
             );
             let mut replay = Replay::new(10_000, 39);
             let t = Transition {
@@ -239,7 +243,13 @@ fn scaling(actors: usize, seconds: f64, learner: bool) -> anyhow::Result<(f64, f
             start_line.wait();
             let mut updates = 0;
             while !stop.load(Ordering::Relaxed) {
-                update.update(&replay, &mut rng);
+                update.update(
+                    &Data {
+                        online: &replay,
+                        human: &replay,
+                    },
+                    &mut rng,
+                );
                 updates += 1;
             }
             updates

@@ -58,7 +58,7 @@ pub enum Command {
     Demos(DemosCommand),
     /// The main job: online RL over the codebook's codes with actor processes and a learner.
     #[command(
-        after_help = "Examples:\n  himaq train                                   # HiMAQ+RLPD on door, one actor per core\n  himaq train --actors 2 --steps 20000 --pretrained runs/door-pretrain-l2-s1-...\n\nCtrl-C stops the actors, lets the learner checkpoint, and exits 0."
+        after_help = "Examples:\n  himaq train                                   # HiMAQ+RLPD on door, one actor per core\n  himaq train --actors 2 --steps 20000 --pretrained runs/door-pretrain-l2-s1-...\n  himaq train --algo iql --levels 2 --seed 10\n  himaq train --resume runs/door-rlpd-l2-s1-...   # continue a stopped run\n\nCtrl-C stops the actors, lets the learner checkpoint, and exits 0; --resume goes on from there."
     )]
     Train(TrainArgs),
     /// Send a control command to the actors of a live run.
@@ -178,9 +178,13 @@ pub struct TrainArgs {
     /// The run folder (default runs/<task>-<algo>-l<levels>-s<seed>-<time>).
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Budget in macro decisions.
+    /// Budget in macro decisions (with --resume: the new total budget).
     #[arg(long)]
     pub steps: Option<u64>,
+    /// Continue a stopped run from its checkpoint: same folder, same configuration
+    /// (only --steps may change it), no transition, update or episode counted twice.
+    #[arg(long, conflicts_with_all = ["task", "algo", "levels", "seed", "pretrained", "out", "demos"])]
+    pub resume: Option<PathBuf>,
     #[command(flatten)]
     pub config: ConfigArgs,
 }

@@ -96,9 +96,11 @@ pub fn run_shape(cfg: &TrainConfig) -> anyhow::Result<RunShape> {
         pretrained.join("checkpoints/codebook.json"),
     )?)?;
     let task = cfg.run.task;
+    let mut codebook_shape = meta.shape();
+    codebook_shape.policy_over = cfg.train.policy_over;
     let policy_params = PolicyNet::new(
         task.obs_dim(),
-        meta.shape().policy_codes(),
+        codebook_shape.policy_codes(),
         cfg.train.hidden_dim,
         tch::Device::Cpu,
     )
@@ -115,14 +117,25 @@ pub fn run_shape(cfg: &TrainConfig) -> anyhow::Result<RunShape> {
 /// `<run>/runtime.json`: how to reach a live run (`himaq control` reads it).
 pub const RUNTIME_FILE: &str = "runtime.json";
 
-pub fn supervise(cfg: &TrainConfig, run_dir: &Path) -> anyhow::Result<ExitCode> {
+/// Runs a training run to its end. `resume_generation`: continue from the run's
+/// checkpoint, actors starting at that generation (their episode ids go on past
+/// every earlier one).
+pub fn supervise(
+    cfg: &TrainConfig,
+    run_dir: &Path,
+    resume_generation: Option<u64>,
+) -> anyhow::Result<ExitCode> {
     tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?
-        .block_on(supervise_async(cfg, run_dir))
+        .block_on(supervise_async(cfg, run_dir, resume_generation))
 }
 
-async fn supervise_async(cfg: &TrainConfig, run_dir: &Path) -> anyhow::Result<ExitCode> {
+async fn supervise_async(
+    cfg: &TrainConfig,
+    run_dir: &Path,
+    resume_generation: Option<u64>,
+) -> anyhow::Result<ExitCode> {
     let bin_dir = std::env::current_exe()?
         .parent()
         .context("binary folder")?
@@ -152,12 +165,15 @@ async fn supervise_async(cfg: &TrainConfig, run_dir: &Path) -> anyhow::Result<Ex
         .map(|n| n.get())
         .unwrap_or(1);
 
-    let mut learner = child_command(&learner_bin, None)
+    let mut learner_command = child_command(&learner_bin, None);
+    learner_command
         .arg("--run-dir")
         .arg(run_dir)
-        .args(["--run-id", &run_id])
-        .spawn()
-        .context("starting the learner")?;
+        .args(["--run-id", &run_id]);
+    if resume_generation.is_some() {
+        learner_command.arg("--resume");
+    }
+    let mut learner = learner_command.spawn().context("starting the learner")?;
     let spawn_actor = |slot: &mut ActorSlot| -> anyhow::Result<()> {
         let core = cfg.runtime.pin_cores.then_some(slot.id as usize % cores);
         let child = child_command(&actor_bin, core)
@@ -188,7 +204,7 @@ async fn supervise_async(cfg: &TrainConfig, run_dir: &Path) -> anyhow::Result<Ex
         .map(|id| ActorSlot {
             id,
             child: None,
-            generation: 0,
+            generation: resume_generation.unwrap_or(0),
             restart_at: None,
             backoff: Duration::from_millis(500),
             last_heartbeat: Instant::now(),

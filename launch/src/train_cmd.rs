@@ -5,12 +5,15 @@ use std::path::Path;
 use std::process::ExitCode;
 
 use anyhow::Context;
-use himaq_common::config::{self, PretrainConfig, TrainConfig};
-use himaq_common::run_dir;
+use himaq_common::config::{self, Algorithm, PretrainConfig, TrainConfig};
+use himaq_common::{demos, run_dir};
 
 use crate::cli::TrainArgs;
 
 pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
+    if let Some(dir) = &args.resume {
+        return resume(args, dir);
+    }
     let mut cfg: TrainConfig = config::resolve(args.config.config.as_deref(), &args.overrides())?;
     if cfg.runtime.actors == 0 {
         cfg.runtime.actors = std::thread::available_parallelism()
@@ -42,6 +45,11 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     };
     check_pretrained(&pretrained)?;
     cfg.train.pretrained = Some(pretrained.canonicalize()?);
+    if cfg.train.algo != Algorithm::Sac {
+        // RLPD and IQL read the human demos again: fail now, not in the learner.
+        let source = demos::locate(cfg.run.task, cfg.data.demos.as_deref())?;
+        cfg.data.demos = Some(source.path.canonicalize()?);
+    }
     cfg.run.out = Some(dir.canonicalize()?);
     std::fs::write(dir.join("config.toml"), config::to_toml(&cfg))?;
     tracing::info!(
@@ -51,7 +59,59 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
         cfg.runtime.actors,
         dir.display()
     );
-    let code = crate::supervisor::supervise(&cfg, &dir)?;
+    let code = crate::supervisor::supervise(&cfg, &dir, None)?;
+    println!("{}", dir.display());
+    Ok(code)
+}
+
+/// `himaq train --resume RUN [--steps N]`: the run's own configuration, the
+/// learner restored from `checkpoints/resume`, actors numbering episodes past
+/// every earlier one.
+fn resume(args: &TrainArgs, dir: &Path) -> anyhow::Result<ExitCode> {
+    let file = dir.join("config.toml");
+    anyhow::ensure!(
+        file.is_file(),
+        "{} is not a training run: {} is missing",
+        dir.display(),
+        file.display()
+    );
+    let mut overrides: Vec<String> = args.config.set.clone();
+    if let Some(steps) = args.steps {
+        overrides.push(format!("train.macro_decisions={steps}"));
+    }
+    let cfg: TrainConfig = config::resolve(Some(&file), &overrides)?;
+    let state_file = dir.join("checkpoints/resume/state.json");
+    let state_file = if state_file.is_file() {
+        state_file
+    } else {
+        dir.join("checkpoints/resume.old/state.json")
+    };
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&state_file).with_context(|| {
+            format!(
+                "{} has no checkpoint to resume from ({} is missing)",
+                dir.display(),
+                state_file.display()
+            )
+        })?)
+        .with_context(|| format!("reading {}", state_file.display()))?;
+    let done = state["counters"]["macro_decisions"].as_u64().unwrap_or(0);
+    anyhow::ensure!(
+        done < cfg.train.macro_decisions,
+        "{} already made {done} of its {} macro decisions: raise the budget with --steps",
+        dir.display(),
+        cfg.train.macro_decisions
+    );
+    if !overrides.is_empty() {
+        std::fs::write(&file, config::to_toml(&cfg))?;
+    }
+    let generation = state["next_generation"].as_u64().unwrap_or(0);
+    tracing::info!(
+        "resuming {} at {done} of {} macro decisions",
+        dir.display(),
+        cfg.train.macro_decisions
+    );
+    let code = crate::supervisor::supervise(&cfg, dir, Some(generation))?;
     println!("{}", dir.display());
     Ok(code)
 }

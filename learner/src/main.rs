@@ -4,14 +4,16 @@ use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
+use anyhow::Context;
 use clap::Parser;
-use himaq_common::codebook::CodebookMeta;
-use himaq_common::config::TrainConfig;
+use himaq_common::codebook::MacroVqVae;
+use himaq_common::config::{Algorithm, TrainConfig};
 use himaq_common::policy::PolicyNet;
 use himaq_common::transport::RunShape;
-use himaq_common::{config, logging};
-use himaq_learner::runtime;
-use himaq_learner::update::BehaviourUpdate;
+use himaq_common::{config, demos, logging};
+use himaq_learner::algos::{self, discrete_sac::DiscreteSac, iql::Iql};
+use himaq_learner::replay::Replay;
+use himaq_learner::{human_data, runtime};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -23,6 +25,9 @@ struct Args {
     run_dir: PathBuf,
     #[arg(long)]
     run_id: String,
+    /// Continue from the run's checkpoint.
+    #[arg(long)]
+    resume: bool,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -44,31 +49,58 @@ fn main() -> anyhow::Result<()> {
     for signal in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
         signal_hook::flag::register(signal, stop.clone())?;
     }
+    let device = himaq_common::torch_runtime::select_device(cfg.run.device)?;
     let pretrained = cfg
         .train
         .pretrained
         .clone()
         .ok_or_else(|| anyhow::anyhow!("config.toml has no train.pretrained"))?;
-    let meta: CodebookMeta = serde_json::from_str(&std::fs::read_to_string(
-        pretrained.join("checkpoints/codebook.json"),
-    )?)?;
+    let (mut codebook, _) = MacroVqVae::load(&pretrained.join("checkpoints"), device)?;
+    codebook.shape.policy_over = cfg.train.policy_over;
     let task = cfg.run.task;
-    let device = himaq_common::torch_runtime::select_device(cfg.run.device)?;
     let policy = PolicyNet::new(
         task.obs_dim(),
-        meta.shape().policy_codes(),
+        codebook.shape.policy_codes(),
         cfg.train.hidden_dim,
         device,
     );
     let shape = RunShape {
         actors: cfg.runtime.actors,
         obs_dim: task.obs_dim(),
-        horizon: meta.horizon,
+        horizon: codebook.shape.horizon,
         act_dim: task.act_dim(),
         policy_params: policy.param_count(),
     };
-    let update = BehaviourUpdate::new(policy, cfg.train.learning_rate, cfg.train.batch_size);
-    let counters = runtime::run(&cfg, &args.run_dir, &args.run_id, shape, update, &stop)?;
+    let human = match cfg.train.algo {
+        Algorithm::Sac => Replay::new(1, task.obs_dim()),
+        Algorithm::Rlpd | Algorithm::Iql => human_transitions(&cfg, &pretrained, &codebook)?,
+    };
+    let mut algo: Box<dyn algos::Algorithm> = match cfg.train.algo {
+        Algorithm::Rlpd => Box::new(DiscreteSac::new(
+            &cfg.sac,
+            cfg.rlpd.human_fraction,
+            cfg.train.gamma,
+            policy,
+            device,
+        )),
+        Algorithm::Sac => Box::new(DiscreteSac::new(
+            &cfg.sac,
+            0.0,
+            cfg.train.gamma,
+            policy,
+            device,
+        )),
+        Algorithm::Iql => Box::new(Iql::new(&cfg.iql, cfg.train.gamma, policy, device)),
+    };
+    let inputs = runtime::LearnerInputs {
+        cfg: &cfg,
+        run_dir: &args.run_dir,
+        run_id: &args.run_id,
+        shape,
+        human: &human,
+        resume: args.resume,
+    };
+    let counters = runtime::run(inputs, algo.as_mut(), &stop)?;
     tracing::info!(
         "learner done: {} macro decisions, {} updates, {} episodes, {} dropped, {} corrupt, {} out of order",
         counters.macro_decisions,
@@ -79,4 +111,37 @@ fn main() -> anyhow::Result<()> {
         counters.order_violations
     );
     Ok(())
+}
+
+/// The train split of the pretraining run's demos, relabelled with policy codes.
+fn human_transitions(
+    cfg: &TrainConfig,
+    pretrained: &std::path::Path,
+    codebook: &MacroVqVae,
+) -> anyhow::Result<Replay> {
+    let summary_path = pretrained.join("summary.json");
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(&summary_path)
+            .with_context(|| format!("reading {}", summary_path.display()))?,
+    )?;
+    let train: Vec<usize> = serde_json::from_value(summary["train_episodes"].clone())
+        .with_context(|| format!("{} lacks train_episodes", summary_path.display()))?;
+    let source = demos::locate(cfg.run.task, cfg.data.demos.as_deref())?;
+    let loaded = demos::load(&source, cfg.run.task)?;
+    if let Some(&bad) = train.iter().find(|&&e| e >= loaded.len()) {
+        anyhow::bail!(
+            "{} names train episode {bad}, but {} holds {} demos: not the demos the codebooks were trained on",
+            summary_path.display(),
+            source.path.display(),
+            loaded.len()
+        );
+    }
+    let human = human_data::relabel(codebook, &loaded, &train)?;
+    tracing::info!(
+        "{} human macro transitions relabelled from {} train demos of {}",
+        human.len(),
+        train.len(),
+        source.path.display()
+    );
+    Ok(human)
 }

@@ -1,7 +1,11 @@
-//! A ring buffer of macro transitions in struct-of-arrays form, ready to batch.
+//! A ring buffer of macro transitions in struct-of-arrays form, ready to batch,
+//! that can be written into a checkpoint and read back.
+
+use std::collections::HashMap;
 
 use himaq_common::messages::Transition;
 use rand::Rng;
+use tch::{Device, Kind, TchError, Tensor};
 
 pub struct Replay {
     capacity: usize,
@@ -16,6 +20,50 @@ pub struct Replay {
     len: usize,
     /// Transitions ever pushed.
     pub pushed: u64,
+}
+
+impl std::fmt::Debug for Replay {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "Replay({} of {} transitions, {} dims)",
+            self.len, self.capacity, self.obs_dim
+        )
+    }
+}
+
+/// One training batch on the learner's device.
+pub struct Batch {
+    pub states: Tensor,
+    /// Policy codes, i64.
+    pub codes: Tensor,
+    /// Macro rewards (sum over the executed steps).
+    pub rewards: Tensor,
+    pub next_states: Tensor,
+    /// 1 where the transition ended in a true terminal.
+    pub terminals: Tensor,
+}
+
+impl Batch {
+    /// Two batches stacked (RLPD's symmetric sampling: online then human).
+    pub fn concat(a: Batch, b: Batch) -> Batch {
+        Batch {
+            states: Tensor::cat(&[a.states, b.states], 0),
+            codes: Tensor::cat(&[a.codes, b.codes], 0),
+            rewards: Tensor::cat(&[a.rewards, b.rewards], 0),
+            next_states: Tensor::cat(&[a.next_states, b.next_states], 0),
+            terminals: Tensor::cat(&[a.terminals, b.terminals], 0),
+        }
+    }
+}
+
+/// One transition's fields, for filling replay from sources other than actors.
+pub struct Row<'a> {
+    pub state: &'a [f32],
+    pub code: i64,
+    pub reward: f32,
+    pub next_state: &'a [f32],
+    pub terminal: bool,
 }
 
 impl Replay {
@@ -46,14 +94,25 @@ impl Replay {
         self.obs_dim
     }
 
-    /// Adds a transition, overwriting the oldest when full.
+    /// Adds an actor's macro transition, overwriting the oldest when full. A
+    /// time-limit end is stored as non-terminal, so targets bootstrap through it.
     pub fn push(&mut self, t: &Transition) {
+        self.push_row(Row {
+            state: &t.state,
+            code: i64::from(t.code),
+            reward: t.reward as f32,
+            next_state: &t.next_state,
+            terminal: t.flags.terminal,
+        });
+    }
+
+    pub fn push_row(&mut self, row: Row<'_>) {
         let (i, d) = (self.next, self.obs_dim);
-        self.states[i * d..(i + 1) * d].copy_from_slice(&t.state);
-        self.next_states[i * d..(i + 1) * d].copy_from_slice(&t.next_state);
-        self.codes[i] = i64::from(t.code);
-        self.rewards[i] = t.reward as f32;
-        self.terminals[i] = if t.flags.terminal { 1.0 } else { 0.0 };
+        self.states[i * d..(i + 1) * d].copy_from_slice(row.state);
+        self.next_states[i * d..(i + 1) * d].copy_from_slice(row.next_state);
+        self.codes[i] = row.code;
+        self.rewards[i] = row.reward;
+        self.terminals[i] = if row.terminal { 1.0 } else { 0.0 };
         self.next = (self.next + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
         self.pushed += 1;
@@ -62,5 +121,146 @@ impl Replay {
     /// `n` indices drawn uniformly with replacement.
     pub fn sample_indices(&self, n: usize, rng: &mut impl Rng) -> Vec<usize> {
         (0..n).map(|_| rng.gen_range(0..self.len)).collect()
+    }
+
+    /// The transitions at `indices` as tensors on `device`.
+    pub fn batch(&self, indices: &[usize], device: Device) -> Batch {
+        let d = self.obs_dim;
+        let rows = |source: &[f32]| -> Tensor {
+            let mut out = Vec::with_capacity(indices.len() * d);
+            for &i in indices {
+                out.extend_from_slice(&source[i * d..(i + 1) * d]);
+            }
+            Tensor::from_slice(&out)
+                .view([indices.len() as i64, d as i64])
+                .to(device)
+        };
+        let column = |source: &[f32]| -> Tensor {
+            let v: Vec<f32> = indices.iter().map(|&i| source[i]).collect();
+            Tensor::from_slice(&v).to(device)
+        };
+        let codes: Vec<i64> = indices.iter().map(|&i| self.codes[i]).collect();
+        Batch {
+            states: rows(&self.states),
+            codes: Tensor::from_slice(&codes).to(device),
+            rewards: column(&self.rewards),
+            next_states: rows(&self.next_states),
+            terminals: column(&self.terminals),
+        }
+    }
+
+    pub fn sample(&self, n: usize, rng: &mut impl Rng, device: Device) -> Batch {
+        self.batch(&self.sample_indices(n, rng), device)
+    }
+
+    /// The buffer as named tensors (only the filled part), for a checkpoint.
+    pub fn state_tensors(&self, prefix: &str) -> Vec<(String, Tensor)> {
+        let (n, d) = (self.len, self.obs_dim);
+        let matrix = |v: &[f32]| Tensor::from_slice(&v[..n * d]).view([n as i64, d as i64]);
+        vec![
+            (format!("{prefix}.states"), matrix(&self.states)),
+            (format!("{prefix}.next_states"), matrix(&self.next_states)),
+            (
+                format!("{prefix}.codes"),
+                Tensor::from_slice(&self.codes[..n]),
+            ),
+            (
+                format!("{prefix}.rewards"),
+                Tensor::from_slice(&self.rewards[..n]),
+            ),
+            (
+                format!("{prefix}.terminals"),
+                Tensor::from_slice(&self.terminals[..n]),
+            ),
+            (
+                format!("{prefix}.cursor"),
+                Tensor::from_slice(&[self.next as i64, self.pushed as i64]),
+            ),
+        ]
+    }
+
+    /// Restores what [`Replay::state_tensors`] saved into an empty buffer.
+    pub fn load_state(
+        &mut self,
+        saved: &HashMap<String, Tensor>,
+        prefix: &str,
+    ) -> Result<(), TchError> {
+        let get = |key: &str| -> Result<&Tensor, TchError> {
+            saved
+                .get(&format!("{prefix}.{key}"))
+                .ok_or_else(|| TchError::FileFormat(format!("checkpoint lacks {prefix}.{key}")))
+        };
+        let floats = |key: &str| -> Result<Vec<f32>, TchError> {
+            Vec::<f32>::try_from(get(key)?.to_kind(Kind::Float).flatten(0, -1))
+        };
+        let codes = Vec::<i64>::try_from(get("codes")?)?;
+        let n = codes.len();
+        if n > self.capacity {
+            return Err(TchError::Shape(format!(
+                "{prefix}: the checkpoint holds {n} transitions, more than the configured capacity {}",
+                self.capacity
+            )));
+        }
+        let d = self.obs_dim;
+        let (states, next_states) = (floats("states")?, floats("next_states")?);
+        if states.len() != n * d || next_states.len() != n * d {
+            return Err(TchError::Shape(format!(
+                "{prefix}: saved states do not have {d} dimensions"
+            )));
+        }
+        self.states[..n * d].copy_from_slice(&states);
+        self.next_states[..n * d].copy_from_slice(&next_states);
+        self.codes[..n].copy_from_slice(&codes);
+        self.rewards[..n].copy_from_slice(&floats("rewards")?);
+        self.terminals[..n].copy_from_slice(&floats("terminals")?);
+        let cursor = Vec::<i64>::try_from(get("cursor")?)?;
+        self.len = n;
+        // A smaller saved buffer is not full yet: keep appending after it.
+        self.next = if n == self.capacity {
+            cursor[0] as usize % self.capacity
+        } else {
+            n
+        };
+        self.pushed = cursor[1] as u64;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(replay: &mut Replay, v: f32) {
+        replay.push_row(Row {
+            state: &[v, v],
+            code: v as i64,
+            reward: v,
+            next_state: &[v + 1.0, v + 1.0],
+            terminal: v > 3.0,
+        });
+    }
+
+    #[test]
+    fn ring_overwrites_oldest_and_round_trips_through_a_checkpoint() {
+        let mut replay = Replay::new(3, 2);
+        for v in 0..5 {
+            row(&mut replay, v as f32);
+        }
+        assert_eq!((replay.len(), replay.pushed), (3, 5));
+        assert_eq!(replay.codes, vec![3, 4, 2]);
+        let saved: HashMap<String, Tensor> = replay.state_tensors("online").into_iter().collect();
+        let mut restored = Replay::new(3, 2);
+        restored.load_state(&saved, "online").unwrap();
+        row(&mut replay, 9.0);
+        row(&mut restored, 9.0);
+        assert_eq!(restored.codes, replay.codes);
+        assert_eq!(restored.states, replay.states);
+        assert_eq!(restored.terminals, replay.terminals);
+        assert_eq!(restored.pushed, replay.pushed);
+        let b = restored.batch(&[0, 2], Device::Cpu);
+        assert_eq!(b.states.size(), vec![2, 2]);
+        assert_eq!(Vec::<i64>::try_from(&b.codes).unwrap(), vec![3, 9]);
+        let mut small = Replay::new(2, 2);
+        assert!(small.load_state(&saved, "online").is_err());
     }
 }

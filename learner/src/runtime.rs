@@ -1,22 +1,28 @@
-//! The learner process's loop: receive macro transitions from every actor, check
-//! them (checksums, per-actor order), keep replay, run the update step, broadcast
-//! weights every `runtime.publish_weights_every` updates, track policy lag, and
-//! write metrics; on stop, checkpoint.
+//! The learner process's loop. Top to bottom: resume from the checkpoint if asked;
+//! run the algorithm's offline updates (IQL); then receive macro transitions from
+//! every actor, check them (checksums, per-actor order), keep online replay, run
+//! the algorithm's updates at its UTD ratio once the warm-up is over (the first
+//! weights it publishes end the actors' random warm-up), broadcast weights every
+//! `runtime.publish_weights_every` updates, ask the actors for evaluation rounds
+//! and keep the best policy, write metrics and plots, and checkpoint every
+//! `train.checkpoint_every_minutes` and on stop.
 
 use std::collections::HashMap;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use himaq_common::config::TrainConfig;
-use himaq_common::messages::Transition;
+use himaq_common::config::{Algorithm as AlgorithmName, TrainConfig};
+use himaq_common::messages::{Control, EpisodeSummary, Transition};
 use himaq_common::run_dir::{self, MetricsLog};
 use himaq_common::transport::{self, RunShape, TransportError};
 use rand::SeedableRng;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
+use crate::algos::{Algorithm, Data};
+use crate::checkpoint::{self, CheckpointError, LoopState, RngState};
+use crate::evaluation::{self, Round};
 use crate::replay::Replay;
-use crate::update::Update;
 
 /// Why the learner loop stopped with an error.
 #[derive(Debug, thiserror::Error)]
@@ -25,10 +31,21 @@ pub enum LearnerError {
     Transport(#[from] TransportError),
     #[error("writing the run folder: {0}")]
     Io(#[from] std::io::Error),
-    #[error("saving the policy: {0}")]
-    Save(#[from] tch::TchError),
-    #[error("encoding the learner state: {0}")]
-    State(#[from] serde_json::Error),
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    #[error("restoring the checkpoint: {0}")]
+    Restore(#[from] tch::TchError),
+    #[error("restoring the checkpoint's RNG position: {0}")]
+    RngState(#[from] std::num::ParseIntError),
+    #[error("the {what} update produced a non-finite {name} ({value}) at update {update}: stopping with the last checkpoint intact")]
+    Diverged {
+        what: &'static str,
+        name: &'static str,
+        value: f64,
+        update: u64,
+    },
+    #[error("{0}")]
+    NoData(String),
 }
 
 /// Where each actor's stream stands, to check order and spot dropped episodes.
@@ -41,7 +58,7 @@ struct ActorStream {
 }
 
 /// Counters the learner reports (metrics lines and the final report).
-#[derive(Debug, Clone, Default, Serialize)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct LearnerCounters {
     pub macro_decisions: u64,
     pub env_steps: u64,
@@ -56,6 +73,70 @@ pub struct LearnerCounters {
     pub transitions_per_actor: std::collections::BTreeMap<u32, u64>,
     /// The newest policy version each actor acted with: shows weights arriving.
     pub policy_version_per_actor: std::collections::BTreeMap<u32, u64>,
+}
+
+/// Running means of the figures updates report, between two metrics lines.
+#[derive(Default)]
+struct StatMeans(Vec<(&'static str, f64, u64)>);
+
+impl StatMeans {
+    fn add(&mut self, stats: &crate::algos::UpdateStats) {
+        for &(name, value) in &stats.0 {
+            match self.0.iter_mut().find(|(n, _, _)| *n == name) {
+                Some(entry) => {
+                    entry.1 += value;
+                    entry.2 += 1;
+                }
+                None => self.0.push((name, value, 1)),
+            }
+        }
+    }
+
+    fn drain_into(&mut self, record: &mut serde_json::Value) {
+        for (name, sum, n) in self.0.drain(..) {
+            record[name] = (sum / n as f64).into();
+        }
+    }
+}
+
+fn check_finite(
+    stats: &crate::algos::UpdateStats,
+    what: &'static str,
+    update: u64,
+) -> Result<(), LearnerError> {
+    match stats.0.iter().find(|(_, v)| !v.is_finite()) {
+        Some(&(name, value)) => Err(LearnerError::Diverged {
+            what,
+            name,
+            value,
+            update,
+        }),
+        None => Ok(()),
+    }
+}
+
+/// Training episodes between two metrics lines.
+#[derive(Default)]
+struct EpisodeWindow {
+    returns: Vec<f64>,
+    successes: u64,
+    finals: u64,
+}
+
+impl EpisodeWindow {
+    fn add(&mut self, s: &EpisodeSummary) {
+        self.returns.push(s.episode_return);
+        self.successes += u64::from(s.success_d4rl);
+        self.finals += u64::from(s.success_final);
+    }
+
+    fn mean(&self, total: f64) -> serde_json::Value {
+        if self.returns.is_empty() {
+            serde_json::Value::Null
+        } else {
+            (total / self.returns.len() as f64).into()
+        }
+    }
 }
 
 fn check_order(
@@ -100,39 +181,179 @@ fn check_order(
     stream.open = !t.flags.episode_ended();
 }
 
+/// How far the updates may lag the UTD ratio before the learner stops taking
+/// transitions (a few rounds of updates: the ratio holds to within 0.1% over 1e6).
+const MAX_LAG_UPDATES: u64 = 256;
+
+/// Everything the loop is given.
+pub struct LearnerInputs<'a> {
+    pub cfg: &'a TrainConfig,
+    pub run_dir: &'a Path,
+    pub run_id: &'a str,
+    pub shape: RunShape,
+    /// Relabelled human windows (empty for SAC).
+    pub human: &'a Replay,
+    /// Continue from `<run>/checkpoints/resume`.
+    pub resume: bool,
+}
+
 pub fn run(
-    cfg: &TrainConfig,
-    run_dir: &Path,
-    run_id: &str,
-    shape: RunShape,
-    mut update: impl Update,
+    inputs: LearnerInputs<'_>,
+    algo: &mut dyn Algorithm,
     stop: &AtomicBool,
 ) -> Result<LearnerCounters, LearnerError> {
+    let LearnerInputs {
+        cfg,
+        run_dir,
+        run_id,
+        shape,
+        human,
+        resume,
+    } = inputs;
+    let checkpoints = run_dir.join("checkpoints");
+    let mut online = Replay::new(cfg.train.replay_capacity, shape.obs_dim);
+    let (mut rng, mut st) = if resume {
+        let saved = checkpoint::load(&checkpoints)?;
+        algo.load_state(&saved.learner)?;
+        online.load_state(&saved.replay, "online")?;
+        tracing::info!(
+            "resumed at {} macro decisions, {} updates, {} episodes, {} online transitions in replay",
+            saved.state.counters.macro_decisions,
+            saved.state.counters.updates,
+            saved.state.counters.episodes,
+            online.len()
+        );
+        (saved.state.rng.restore()?, saved.state)
+    } else {
+        let rng = rand_chacha::ChaCha8Rng::seed_from_u64(cfg.run.seed);
+        let state = LoopState {
+            counters: LearnerCounters::default(),
+            rng: RngState::of(&rng),
+            offline_updates_done: 0,
+            online_updates: 0,
+            next_evaluation_at: cfg.train.eval_every_decisions,
+            best: None,
+            evaluations: Vec::new(),
+            next_generation: 0,
+            elapsed_s: 0.0,
+        };
+        (rng, state)
+    };
+    // The human half of RLPD's batches, or IQL's offline data, must exist.
+    if human.is_empty() && cfg.train.algo != AlgorithmName::Sac {
+        return Err(LearnerError::NoData(format!(
+            "{} needs relabelled human data and none was given",
+            cfg.train.algo.name()
+        )));
+    }
     let node = transport::node("learner")?;
     let transitions = transport::TransitionReceiver::new(&node, run_id, &shape)?;
     let weights = transport::WeightsSender::new(&node, run_id, &shape)?;
     let episodes = transport::EpisodeReceiver::new(&node, run_id, &shape)?;
+    let control = transport::ControlSender::new(&node, run_id, &shape)?;
     let mut metrics = MetricsLog::open(&run_dir.join("metrics.jsonl"))?;
-    let mut replay = Replay::new(cfg.train.replay_capacity, shape.obs_dim);
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(cfg.run.seed);
-    let mut counters = LearnerCounters::default();
     let mut streams: HashMap<u32, ActorStream> = HashMap::new();
-
-    // Version 1 is the initial policy, so actors can sync before any update.
-    counters.weights_version = 1;
-    weights.send(counters.weights_version, &update.policy().flat_params())?;
-
     let interval = Duration::from_secs_f64(cfg.log.interval_s);
-    let started = Instant::now();
-    let (mut last_log, mut last_counts) = (Instant::now(), (0u64, 0u64, 0u64));
-    let (mut lag_sum, mut lag_n, mut loss_sum, mut loss_n) = (0u64, 0u64, 0.0, 0u64);
-    let (mut returns, mut successes, mut finals) = (Vec::new(), 0u64, 0u64);
+    let checkpoint_every = Duration::from_secs_f64(cfg.train.checkpoint_every_minutes * 60.0);
+    let started = Instant::now() - Duration::from_secs_f64(st.elapsed_s);
     let launcher = run_dir::ParentWatch::new();
+    let save = |st: &mut LoopState,
+                algo: &dyn Algorithm,
+                online: &Replay,
+                rng: &rand_chacha::ChaCha8Rng|
+     -> Result<(), LearnerError> {
+        st.rng = RngState::of(rng);
+        st.elapsed_s = started.elapsed().as_secs_f64();
+        checkpoint::save(&checkpoints, algo, online, st)?;
+        if let Err(err) = crate::curves::write(run_dir) {
+            tracing::warn!("plots not written: {err}");
+        }
+        tracing::info!(
+            "checkpoint written ({} macro decisions, {} updates)",
+            st.counters.macro_decisions,
+            st.counters.updates
+        );
+        Ok(())
+    };
+    let mut last_checkpoint = Instant::now();
+
+    // Offline stage (IQL): updates on the human data alone, before any acting.
+    let mut means = StatMeans::default();
+    let mut last_log = Instant::now();
+    let offline_total = algo.offline_updates();
+    let mut last_offline = st.offline_updates_done;
+    while st.offline_updates_done < offline_total && !stop.load(Ordering::Relaxed) {
+        let data = Data {
+            online: &online,
+            human,
+        };
+        let stats = algo.update(&data, &mut rng).ok_or_else(|| {
+            LearnerError::NoData(format!(
+                "{} human transitions are fewer than one batch",
+                human.len()
+            ))
+        })?;
+        check_finite(&stats, "offline", st.offline_updates_done)?;
+        means.add(&stats);
+        st.offline_updates_done += 1;
+        st.counters.updates += 1;
+        if last_log.elapsed() >= interval || st.offline_updates_done == offline_total {
+            let dt = last_log.elapsed().as_secs_f64().max(1e-3);
+            let mut record = serde_json::json!({
+                "phase": "offline", "step": 0, "macro_decisions": 0, "offline_updates": st.offline_updates_done,
+                "updates": st.counters.updates, "elapsed_s": started.elapsed().as_secs_f64(),
+            });
+            means.drain_into(&mut record);
+            metrics.write(&record)?;
+            tracing::info!(
+                "offline updates {}/{} ({:.1}%) | critic loss {:.4} | policy loss {:.4} | {:.0} updates/s",
+                st.offline_updates_done,
+                offline_total,
+                100.0 * st.offline_updates_done as f64 / offline_total as f64,
+                record["critic_loss"].as_f64().unwrap_or(f64::NAN),
+                record["policy_loss"].as_f64().unwrap_or(f64::NAN),
+                (st.offline_updates_done - last_offline) as f64 / dt,
+            );
+            last_log = Instant::now();
+            last_offline = st.offline_updates_done;
+        }
+        if last_checkpoint.elapsed() >= checkpoint_every {
+            save(&mut st, algo, &online, &rng)?;
+            last_checkpoint = Instant::now();
+        }
+    }
+
+    // Online stage. Until the warm-up is over no weights are published and the
+    // actors pick uniformly random codes; IQL has no warm-up.
+    let warmup = if cfg.train.algo == AlgorithmName::Iql {
+        0
+    } else {
+        cfg.train.warmup_decisions
+    };
+    let utd = algo.updates_per_decision();
+    let mut published = false;
+    let publish = |st: &mut LoopState, algo: &dyn Algorithm| -> Result<(), LearnerError> {
+        st.counters.weights_version += 1;
+        weights.send(st.counters.weights_version, &algo.policy().flat_params())?;
+        Ok(())
+    };
+    let mut round: Option<Round> = None;
+    let mut window = EpisodeWindow::default();
+    let mut last_counts = (
+        st.counters.macro_decisions,
+        st.counters.env_steps,
+        st.counters.updates,
+    );
+    let (mut lag_sum, mut lag_n) = (0u64, 0u64);
+    let mut last_log = Instant::now();
+    let mut return_sum = 0.0;
+    let mut last_evaluation: Option<evaluation::EvaluationResult> = None;
+    let mut starved = false;
     loop {
-        // The last round only drains episode summaries and writes the final
-        // metrics line, so that a run always ends with one.
+        // The last round drains what is waiting, writes the final metrics line
+        // and checkpoints, so that a run always ends with both.
         let finishing = stop.load(Ordering::Relaxed)
-            || counters.macro_decisions >= cfg.train.macro_decisions
+            || st.counters.macro_decisions >= cfg.train.macro_decisions
             || {
                 let gone = !launcher.parent_alive();
                 if gone {
@@ -140,9 +361,20 @@ pub fn run(
                 }
                 gone
             };
+        // Hold the UTD ratio: while the updates lag the decisions by more than a
+        // round's worth, take no new transitions, so that the actors wait on
+        // backpressure instead of outrunning the learner.
+        let due_now = ((st.counters.macro_decisions.saturating_sub(warmup)) as f64 * utd) as u64;
+        let behind = published && !starved && st.online_updates + MAX_LAG_UPDATES < due_now;
+        let take = if finishing {
+            usize::MAX
+        } else if behind {
+            0
+        } else {
+            256
+        };
         let mut got = 0;
-        // Take what is waiting (bounded, so updates keep pace).
-        while got < 256 {
+        while got < take {
             let Some(received) = transitions.try_recv()? else {
                 break;
             };
@@ -150,124 +382,195 @@ pub fn run(
             let t = match received {
                 Ok(t) => t,
                 Err(err) => {
-                    counters.corrupt_transitions += 1;
+                    st.counters.corrupt_transitions += 1;
                     tracing::warn!("dropping a transition: {err}");
                     continue;
                 }
             };
-            check_order(&mut streams, &mut counters, &t);
-            *counters
+            check_order(&mut streams, &mut st.counters, &t);
+            let generation = (t.episode_id & ((1 << 40) - 1)) >> 24;
+            st.next_generation = st.next_generation.max(generation + 1);
+            *st.counters
                 .transitions_per_actor
                 .entry(t.actor_id)
                 .or_default() += 1;
-            let seen = counters
+            let seen = st
+                .counters
                 .policy_version_per_actor
                 .entry(t.actor_id)
                 .or_default();
             *seen = (*seen).max(t.policy_version);
-            counters.macro_decisions += 1;
-            counters.env_steps += u64::from(t.executed);
-            lag_sum += counters.weights_version.saturating_sub(t.policy_version);
-            lag_n += 1;
+            st.counters.macro_decisions += 1;
+            st.counters.env_steps += u64::from(t.executed);
+            if t.policy_version > 0 {
+                lag_sum += st.counters.weights_version.saturating_sub(t.policy_version);
+                lag_n += 1;
+            }
             if !t.flags.unstable {
-                replay.push(&t);
+                online.push(&t);
             }
         }
-        // One gradient step per macro transition (MAQ's ratio).
-        while !finishing && counters.updates < counters.macro_decisions {
-            let Some(stats) = update.update(&replay, &mut rng) else {
-                break;
-            };
-            counters.updates += 1;
-            loss_sum += stats.loss;
-            loss_n += 1;
-            if counters.updates % cfg.runtime.publish_weights_every == 0 {
-                counters.weights_version += 1;
-                weights.send(counters.weights_version, &update.policy().flat_params())?;
-            }
-            if got == 0 {
-                break;
+        if !published && st.counters.macro_decisions >= warmup {
+            publish(&mut st, algo)?;
+            published = true;
+        }
+        // Updates at the UTD ratio, bounded per round so receiving keeps pace.
+        if published && !finishing {
+            let due = ((st.counters.macro_decisions.saturating_sub(warmup)) as f64 * utd) as u64;
+            let mut done = 0;
+            while st.online_updates < due && done < 64 {
+                let data = Data {
+                    online: &online,
+                    human,
+                };
+                let Some(stats) = algo.update(&data, &mut rng) else {
+                    // Too little data to batch yet: keep receiving meanwhile.
+                    starved = true;
+                    break;
+                };
+                starved = false;
+                check_finite(&stats, "online", st.online_updates)?;
+                means.add(&stats);
+                st.online_updates += 1;
+                st.counters.updates += 1;
+                done += 1;
+                if st.counters.updates % cfg.runtime.publish_weights_every == 0 {
+                    publish(&mut st, algo)?;
+                }
             }
         }
         while let Some(summary) = episodes.try_recv()? {
             if summary.evaluation != 0 {
-                counters.evaluation_episodes += 1;
+                st.counters.evaluation_episodes += 1;
+                if let Some(r) = round.as_mut() {
+                    r.add(summary);
+                }
                 continue;
             }
-            counters.episodes += 1;
-            returns.push(summary.episode_return);
-            successes += u64::from(summary.success_d4rl);
-            finals += u64::from(summary.success_final);
+            st.counters.episodes += 1;
+            return_sum += summary.episode_return;
+            window.add(&summary);
+        }
+        // Evaluation rounds: fresh weights, then each actor's share of episodes.
+        if cfg.train.eval_episodes > 0
+            && published
+            && !finishing
+            && round.is_none()
+            && st.counters.macro_decisions >= st.next_evaluation_at
+        {
+            publish(&mut st, algo)?;
+            let params = algo.policy().flat_params();
+            let shares = evaluation::shares(cfg.train.eval_episodes, cfg.runtime.actors);
+            for (actor, &n) in shares.iter().enumerate() {
+                if n > 0 {
+                    control.send(Control {
+                        command: Control::EVALUATE,
+                        target: actor as u32,
+                        argument: n,
+                    })?;
+                }
+            }
+            round = Some(Round::new(
+                st.counters.macro_decisions,
+                st.counters.weights_version,
+                params,
+                cfg.train.eval_episodes as u64,
+            ));
+            while st.next_evaluation_at <= st.counters.macro_decisions {
+                st.next_evaluation_at += cfg.train.eval_every_decisions;
+            }
+        }
+        if round.as_ref().is_some_and(Round::complete) {
+            let done = round.take().expect("a complete round");
+            if let Some(result) = done.result() {
+                tracing::info!(
+                    "evaluation at {} decisions: success {:.2} (D4RL), {:.2} (final step), return {:.1} over {} episodes",
+                    result.macro_decisions, result.success_d4rl, result.success_final, result.mean_return, result.episodes
+                );
+                if st.best.as_ref().is_none_or(|best| result.beats(best)) {
+                    checkpoint::save_best(&checkpoints, algo.policy(), &done.params, &result)?;
+                    st.best = Some(result.clone());
+                }
+                st.evaluations.push(result.clone());
+                last_evaluation = Some(result);
+            }
         }
         if finishing || last_log.elapsed() >= interval {
-            let dt = last_log.elapsed().as_secs_f64().max(1e-3);
+            // A final line right after the last one would show meaningless rates.
+            let dt = last_log.elapsed().as_secs_f64().max(0.5);
             let (d0, e0, u0) = last_counts;
-            let n_ep = returns.len().max(1) as f64;
-            let record = serde_json::json!({
-                "step": counters.macro_decisions, "macro_decisions": counters.macro_decisions,
-                "env_steps": counters.env_steps, "episodes": counters.episodes, "updates": counters.updates,
-                "evaluation_episodes": counters.evaluation_episodes,
-                "return": if returns.is_empty() { serde_json::Value::Null } else { (returns.iter().sum::<f64>() / n_ep).into() },
-                "success_d4rl": if returns.is_empty() { serde_json::Value::Null } else { (successes as f64 / n_ep).into() },
-                "success_final": if returns.is_empty() { serde_json::Value::Null } else { (finals as f64 / n_ep).into() },
-                "loss": if loss_n == 0 { serde_json::Value::Null } else { (loss_sum / loss_n as f64).into() },
-                "updates_per_s": (counters.updates - u0) as f64 / dt,
-                "env_steps_per_s": (counters.env_steps - e0) as f64 / dt,
-                "macro_decisions_per_s": (counters.macro_decisions - d0) as f64 / dt,
+            let c = &st.counters;
+            let mut record = serde_json::json!({
+                "phase": if published { "online" } else { "warmup" },
+                "step": c.macro_decisions, "macro_decisions": c.macro_decisions,
+                "env_steps": c.env_steps, "episodes": c.episodes, "updates": c.updates,
+                "offline_updates": st.offline_updates_done,
+                "evaluation_episodes": c.evaluation_episodes,
+                "return": window.mean(return_sum),
+                "success_d4rl": window.mean(window.successes as f64),
+                "success_final": window.mean(window.finals as f64),
+                "updates_per_s": (c.updates - u0) as f64 / dt,
+                "env_steps_per_s": (c.env_steps - e0) as f64 / dt,
+                "macro_decisions_per_s": (c.macro_decisions - d0) as f64 / dt,
                 "policy_lag": if lag_n == 0 { 0.0 } else { lag_sum as f64 / lag_n as f64 },
-                "weights_version": counters.weights_version,
-                "corrupt_transitions": counters.corrupt_transitions, "order_violations": counters.order_violations,
-                "dropped_episodes": counters.dropped_episodes, "transitions_per_actor": counters.transitions_per_actor,
-                "policy_version_per_actor": counters.policy_version_per_actor,
+                "weights_version": c.weights_version,
+                "online_replay": online.len(), "human_replay": human.len(),
+                "corrupt_transitions": c.corrupt_transitions, "order_violations": c.order_violations,
+                "dropped_episodes": c.dropped_episodes, "transitions_per_actor": c.transitions_per_actor,
+                "policy_version_per_actor": c.policy_version_per_actor,
                 "elapsed_s": started.elapsed().as_secs_f64(),
             });
+            if let Some(e) = last_evaluation.take() {
+                record["eval_success_d4rl"] = e.success_d4rl.into();
+                record["eval_success_final"] = e.success_final.into();
+                record["eval_return"] = e.mean_return.into();
+                record["eval_episodes"] = e.episodes.into();
+            }
+            means.drain_into(&mut record);
             metrics.write(&record)?;
+            let rate = (c.macro_decisions - d0) as f64 / dt;
+            let left = cfg.train.macro_decisions.saturating_sub(c.macro_decisions) as f64;
             tracing::info!(
-                "decisions {} | env steps {} ({:.0}/s) | episodes {} | return {} | success {} | updates {:.0}/s | lag {:.2}",
-                counters.macro_decisions,
-                counters.env_steps,
-                (counters.env_steps - e0) as f64 / dt,
-                counters.episodes,
-                record["return"],
-                record["success_d4rl"],
-                (counters.updates - u0) as f64 / dt,
-                record["policy_lag"].as_f64().unwrap_or(0.0)
+                "decisions {}/{} ({:.1}%) | env steps {} ({:.0}/s) | episodes {} | success {} | return {} | updates {:.0}/s | lag {:.2} | eta {}",
+                c.macro_decisions,
+                cfg.train.macro_decisions,
+                100.0 * c.macro_decisions as f64 / cfg.train.macro_decisions as f64,
+                c.env_steps,
+                (c.env_steps - e0) as f64 / dt,
+                c.episodes,
+                short(&record["success_d4rl"]),
+                short(&record["return"]),
+                (c.updates - u0) as f64 / dt,
+                record["policy_lag"].as_f64().unwrap_or(0.0),
+                if rate > 0.0 { format_duration(left / rate) } else { "-".into() },
             );
-            last_counts = (
-                counters.macro_decisions,
-                counters.env_steps,
-                counters.updates,
-            );
+            last_counts = (c.macro_decisions, c.env_steps, c.updates);
             last_log = Instant::now();
-            (lag_sum, lag_n, loss_sum, loss_n) = (0, 0, 0.0, 0);
-            returns.clear();
-            (successes, finals) = (0, 0);
+            (lag_sum, lag_n, return_sum) = (0, 0, 0.0);
+            window = EpisodeWindow::default();
         }
         if finishing {
             break;
+        }
+        if last_checkpoint.elapsed() >= checkpoint_every {
+            save(&mut st, algo, &online, &rng)?;
+            last_checkpoint = Instant::now();
         }
         if got == 0 {
             std::thread::sleep(Duration::from_micros(200));
         }
     }
-    save_checkpoint(run_dir, &update, &counters)?;
-    Ok(counters)
+    save(&mut st, algo, &online, &rng)?;
+    Ok(st.counters)
 }
 
-fn save_checkpoint(
-    run_dir: &Path,
-    update: &impl Update,
-    counters: &LearnerCounters,
-) -> Result<(), LearnerError> {
-    let dir = run_dir.join("checkpoints");
-    std::fs::create_dir_all(&dir)?;
-    update.policy().vs.save(dir.join("policy.safetensors"))?;
-    run_dir::write_atomically(
-        &dir.join("learner_state.json"),
-        serde_json::to_string_pretty(counters)?,
-    )?;
-    tracing::info!("checkpoint written to {}", dir.display());
-    Ok(())
+fn short(v: &serde_json::Value) -> String {
+    v.as_f64().map_or_else(|| "-".into(), |x| format!("{x:.2}"))
+}
+
+fn format_duration(seconds: f64) -> String {
+    let s = seconds.round() as u64;
+    format!("{}:{:02}:{:02}", s / 3600, s / 60 % 60, s % 60)
 }
 
 #[cfg(test)]

@@ -68,12 +68,7 @@ fn train(pretrained: &Path, out: &Path, steps: u64, log: &Path) -> Launcher {
             "--set",
             "runtime.publish_weights_every=20",
         ])
-        .args([
-            "--set",
-            "train.hidden_dim=64",
-            "--set",
-            "train.batch_size=32",
-        ])
+        .args(["--set", "train.hidden_dim=64", "--set", "sac.batch_size=32"])
         .stdout(Stdio::null())
         .stderr(std::fs::File::create(log).unwrap())
         .spawn()
@@ -178,8 +173,8 @@ fn runtime_scenarios() {
         );
     }
     let state: Value =
-        serde_json::from_str(&read(&run1.join("checkpoints/learner_state.json"))).unwrap();
-    assert!(state["macro_decisions"].as_u64().unwrap() >= 400);
+        serde_json::from_str(&read(&run1.join("checkpoints/resume/state.json"))).unwrap();
+    assert!(state["counters"]["macro_decisions"].as_u64().unwrap() >= 400);
     assert!(run1.join("checkpoints/policy.safetensors").is_file());
     assert_eq!(
         new_files(&files_before),
@@ -250,7 +245,7 @@ fn runtime_scenarios() {
     assert!(status.success(), "Ctrl-C exit: {status}\n{}", read(&log2));
     check_clean_stream(&last_metrics(&run2).unwrap());
     assert!(
-        run2.join("checkpoints/learner_state.json").is_file(),
+        run2.join("checkpoints/resume/state.json").is_file(),
         "no checkpoint after Ctrl-C"
     );
     assert_eq!(

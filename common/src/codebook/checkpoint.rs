@@ -80,6 +80,7 @@ impl CodebookMeta {
             } else {
                 Kind::Float
             },
+            policy_over: crate::config::PolicyOver::Subaction,
         }
     }
 }

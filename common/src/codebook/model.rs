@@ -5,7 +5,7 @@ use tch::nn::{self, Module};
 use crate::nets::mlp;
 use tch::{Device, Kind, Tensor};
 
-use crate::config::{CodebookSection, DecoderInput, Precision};
+use crate::config::{CodebookSection, DecoderInput, PolicyOver, Precision};
 
 /// Everything that fixes the networks' shapes.
 #[derive(Debug, Clone, PartialEq)]
@@ -20,6 +20,8 @@ pub struct CodebookShape {
     pub hidden_dim: usize,
     pub decoder_input: DecoderInput,
     pub kind: Kind,
+    /// Which codes the RL policy picks (not part of the checkpoint: chosen per run).
+    pub policy_over: PolicyOver,
 }
 
 impl CodebookShape {
@@ -38,6 +40,7 @@ impl CodebookShape {
                 Precision::Float32 => Kind::Float,
                 Precision::Float64 => Kind::Double,
             },
+            policy_over: PolicyOver::Subaction,
         }
     }
 
@@ -50,9 +53,13 @@ impl CodebookShape {
         }
     }
 
-    /// Codes the policy chooses among (level 1's).
+    /// Codes the policy chooses among: level 1's, or level 2's K action codes
+    /// when the policy is over action codes (the paper's ablation).
     pub fn policy_codes(&self) -> usize {
-        self.level1_codes()
+        match (self.policy_over, self.levels) {
+            (PolicyOver::Action, 2) => self.k,
+            _ => self.level1_codes(),
+        }
     }
 
     fn decoder_latent_dim(&self) -> usize {
@@ -194,8 +201,13 @@ impl MacroVqVae {
         }
     }
 
-    /// The decoder's latent input for policy codes (level-1 indices), as in training.
+    /// The decoder's latent input for policy codes, as in training: for level-1
+    /// codes z_j the coarse-to-fine path (z_j -> nearest a_i -> decoder input);
+    /// for action codes (the ablation) a_i itself.
     pub fn latent_for_codes(&self, codes: &Tensor) -> Tensor {
+        if let (PolicyOver::Action, Some(level2)) = (self.shape.policy_over, &self.level2) {
+            return level2.detach().index_select(0, codes);
+        }
         let q1 = self.level1.detach().index_select(0, codes);
         let Some(level2) = &self.level2 else {
             return q1;
@@ -215,9 +227,16 @@ impl MacroVqVae {
         tch::no_grad(|| self.decode(states, &self.latent_for_codes(codes)))
     }
 
-    /// The policy code (level-1 index) of each window, for relabelling human data.
+    /// The policy code of each window, for relabelling human data: j* = the
+    /// nearest z_j to e_t (or, for a policy over action codes, z_j*'s a_i).
     pub fn policy_codes_for(&self, states: &Tensor, macros: &Tensor) -> Tensor {
-        tch::no_grad(|| nearest(&self.encode(states, macros), &self.level1))
+        tch::no_grad(|| {
+            let subaction = nearest(&self.encode(states, macros), &self.level1);
+            match (self.shape.policy_over, &self.level2) {
+                (PolicyOver::Action, Some(_)) => self.lookup_table().index_select(0, &subaction),
+                _ => subaction,
+            }
+        })
     }
 
     /// Parameter names that belong to each part (for gradient checks and logs).

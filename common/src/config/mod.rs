@@ -14,6 +14,7 @@
 //! assert!(config::resolve::<PretrainConfig>(None, &["codebook.k=0".into()]).is_err());
 //! ```
 
+mod algorithms;
 mod overrides;
 mod sections;
 mod validate;
@@ -24,6 +25,7 @@ use std::path::{Path, PathBuf};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
+pub use algorithms::*;
 pub use sections::*;
 
 /// A kind of run with its own configuration file.
@@ -65,6 +67,11 @@ pub struct TrainConfig {
     /// The codebooks to pretrain first when `train.pretrained` is not given.
     pub codebook: CodebookSection,
     pub train: TrainSection,
+    /// Discrete SAC's hyperparameters (algorithms `rlpd` and `sac`).
+    pub sac: DiscreteSacConfig,
+    /// RLPD's symmetric sampling.
+    pub rlpd: RlpdConfig,
+    pub iql: IqlConfig,
     pub runtime: RuntimeSection,
     pub log: LogSection,
 }
@@ -77,6 +84,17 @@ impl RunKind for TrainConfig {
         self.data.validate()?;
         self.codebook.validate()?;
         self.train.validate()?;
+        self.sac.validate()?;
+        self.rlpd.validate()?;
+        self.iql.validate()?;
+        if self.train.policy_over == PolicyOver::Action
+            && self.codebook.decoder_input != DecoderInput::Action
+        {
+            return Err(ConfigError::Invalid {
+                key: "train.policy_over".into(),
+                message: "a policy over action codes needs a decoder that reads action prototypes (codebook.decoder_input = \"action\")".into(),
+            });
+        }
         self.runtime.validate()?;
         self.log.validate()
     }

@@ -222,11 +222,20 @@ pub struct TrainSection {
     pub warmup_decisions: u64,
     /// Online replay capacity in macro transitions (MAQ: 10,000).
     pub replay_capacity: usize,
-    /// Transitions per gradient step.
-    pub batch_size: usize,
-    pub learning_rate: f64,
     /// Hidden width of the policy (and critic) MLPs.
     pub hidden_dim: usize,
+    /// The codes the policy chooses among: the alpha*K subaction codes (HiMAQ's
+    /// coarse-to-fine path) or, the paper's ablation, the K action codes.
+    pub policy_over: PolicyOver,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PolicyOver {
+    /// z_j, then its nearest a_i: the paper's method.
+    Subaction,
+    /// a_i directly (the ablation; for MAQ the two are the same).
+    Action,
 }
 
 impl Default for TrainSection {
@@ -241,9 +250,8 @@ impl Default for TrainSection {
             eval_episodes: 10,
             warmup_decisions: 8_000,
             replay_capacity: 10_000,
-            batch_size: 128,
-            learning_rate: 3e-4,
             hidden_dim: 256,
+            policy_over: PolicyOver::Subaction,
         }
     }
 }
@@ -274,8 +282,6 @@ impl TrainSection {
             1,
             100_000_000,
         )?;
-        in_range("train.batch_size", self.batch_size, 1, 1 << 20)?;
-        positive("train.learning_rate", self.learning_rate)?;
         in_range("train.hidden_dim", self.hidden_dim, 1, 8192)
     }
 }

@@ -1,0 +1,110 @@
+//! Whole evaluation episodes: reset with a seed, let the policy pick codes
+//! (argmax when deterministic), decode each into H primitive actions, execute
+//! them, and keep the state and action sequences that the human-likeness metrics
+//! compare with the demonstrations.
+
+use himaq_common::codebook::MacroVqVae;
+use himaq_common::messages::EpisodeSummary;
+use himaq_common::policy::PolicyNet;
+use rand::Rng;
+use tch::{Kind, Tensor};
+
+use crate::env::{AdroitEnv, EnvError, EpisodeEnd};
+use crate::macro_actor::derive_seed;
+
+/// The H primitive actions (H x act_dim, row-major) a code decodes into at `state`.
+pub fn decode_macro(codebook: &MacroVqVae, state: &[f64], code: usize) -> Vec<f64> {
+    let states = Tensor::from_slice(state)
+        .to_kind(codebook.shape.kind)
+        .unsqueeze(0);
+    let decoded = codebook.decode_codes(&states, &Tensor::from_slice(&[code as i64]));
+    Vec::<f64>::try_from(decoded.to_kind(Kind::Double).flatten(0, -1)).expect("decoded actions")
+}
+
+/// One finished episode.
+#[derive(Debug, Clone)]
+pub struct Rollout {
+    /// The observation before each executed primitive action.
+    pub states: Vec<Vec<f64>>,
+    /// The executed primitive actions, clipped to [-1, 1] as the env applies them.
+    pub actions: Vec<Vec<f64>>,
+    pub codes: Vec<usize>,
+    pub episode_return: f64,
+    pub goal_steps: usize,
+    pub success_d4rl: bool,
+    pub success_final: bool,
+    pub unstable: bool,
+}
+
+impl Rollout {
+    pub fn summary(&self, actor_id: u32, episode_id: u64, policy_version: u64) -> EpisodeSummary {
+        EpisodeSummary {
+            actor_id,
+            evaluation: 1,
+            episode_id,
+            env_steps: self.actions.len() as u64,
+            macro_steps: self.codes.len() as u64,
+            goal_steps: self.goal_steps as u64,
+            episode_return: self.episode_return,
+            success_d4rl: u32::from(self.success_d4rl),
+            success_final: u32::from(self.success_final),
+            unstable: u32::from(self.unstable),
+            policy_version_pad: 0,
+            policy_version,
+        }
+    }
+}
+
+/// The seed of evaluation episode `index` of a run: the same episodes in every
+/// evaluation round and in `himaq eval`, apart from the training episodes' seeds.
+pub fn evaluation_seed(run_seed: u64, index: u64) -> u64 {
+    const EVALUATION_STREAM: u64 = 0x6576_616c; // "eval"
+    derive_seed(&[run_seed, EVALUATION_STREAM, index])
+}
+
+/// Runs one episode from `reset(seed)` to its end.
+pub fn rollout(
+    env: &mut AdroitEnv,
+    codebook: &MacroVqVae,
+    policy: &PolicyNet,
+    seed: u64,
+    deterministic: bool,
+    rng: &mut impl Rng,
+) -> Result<Rollout, EnvError> {
+    env.reset(Some(seed));
+    let act_dim = codebook.shape.act_dim;
+    let mut out = Rollout {
+        states: Vec::new(),
+        actions: Vec::new(),
+        codes: Vec::new(),
+        episode_return: 0.0,
+        goal_steps: 0,
+        success_d4rl: false,
+        success_final: false,
+        unstable: false,
+    };
+    'episode: loop {
+        let state = env.observation().to_vec();
+        let code = policy.choose(&state, deterministic, rng);
+        out.codes.push(code);
+        for action in decode_macro(codebook, &state, code).chunks_exact(act_dim) {
+            out.states.push(env.observation().to_vec());
+            out.actions
+                .push(action.iter().map(|a| a.clamp(-1.0, 1.0)).collect());
+            let step = env.step(action)?;
+            if let Some(end) = step.end {
+                if matches!(end, EpisodeEnd::Unstable(_)) {
+                    out.unstable = true;
+                } else {
+                    out.episode_return += step.reward;
+                }
+                break 'episode;
+            }
+            out.episode_return += step.reward;
+        }
+    }
+    out.goal_steps = env.goal_steps();
+    out.success_d4rl = env.success_d4rl();
+    out.success_final = env.last_goal_achieved();
+    Ok(out)
+}

@@ -1,0 +1,176 @@
+//! Hyperparameters of the RL algorithms, one struct each, defaults from the paper
+//! and the MAQ authors' code (`rlglab/maq`); the reference-RLPD options
+//! (ikostrikov/rlpd) are there but off by default.
+
+use serde::{Deserialize, Serialize};
+
+use super::validate::{in_range, open_interval, positive};
+use super::ConfigError;
+
+/// Discrete SAC over subaction codes (section `[sac]`), used by both `rlpd` and
+/// `sac`. The defaults are MAQ's; the reference-RLPD options (critic ensemble with
+/// LayerNorm, random-subset targets, UTD ratio, learned temperature) are off.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DiscreteSacConfig {
+    /// Transitions per gradient step (for RLPD, online + human).
+    pub batch_size: usize,
+    pub critic_learning_rate: f64,
+    pub actor_learning_rate: f64,
+    /// Polyak rate of the target critics.
+    pub tau: f64,
+    /// Target critics move every this many updates (MAQ: 2).
+    pub target_update_every: u64,
+    /// Entropy coefficient (fixed unless `learn_temperature`).
+    pub temperature: f64,
+    /// Tune the temperature towards `target_entropy_ratio * ln(codes)`.
+    pub learn_temperature: bool,
+    pub target_entropy_ratio: f64,
+    pub temperature_learning_rate: f64,
+    /// Critics in the ensemble (MAQ: 2; reference RLPD: 10).
+    pub critics: usize,
+    /// Critics drawn at random for each target's minimum (reference RLPD: 2 of 10).
+    pub target_subset: usize,
+    /// LayerNorm after each hidden layer of the critics (reference RLPD).
+    pub critic_layer_norm: bool,
+    /// Gradient steps per macro decision received (the UTD ratio; reference RLPD: 20).
+    pub updates_per_decision: f64,
+}
+
+impl Default for DiscreteSacConfig {
+    fn default() -> Self {
+        Self {
+            batch_size: 128,
+            critic_learning_rate: 1e-3,
+            actor_learning_rate: 3e-4,
+            tau: 0.005,
+            target_update_every: 2,
+            temperature: 0.2,
+            learn_temperature: false,
+            target_entropy_ratio: 0.98,
+            temperature_learning_rate: 3e-4,
+            critics: 2,
+            target_subset: 2,
+            critic_layer_norm: false,
+            updates_per_decision: 1.0,
+        }
+    }
+}
+
+impl DiscreteSacConfig {
+    pub(super) fn validate(&self) -> Result<(), ConfigError> {
+        in_range("sac.batch_size", self.batch_size, 2, 1 << 16)?;
+        positive("sac.critic_learning_rate", self.critic_learning_rate)?;
+        positive("sac.actor_learning_rate", self.actor_learning_rate)?;
+        open_interval("sac.tau", self.tau, 0.0, 1.0 + 1e-12)?;
+        in_range(
+            "sac.target_update_every",
+            self.target_update_every,
+            1,
+            1 << 20,
+        )?;
+        in_range("sac.temperature", self.temperature, 0.0, 1e6)?;
+        open_interval(
+            "sac.target_entropy_ratio",
+            self.target_entropy_ratio,
+            0.0,
+            1.0 + 1e-12,
+        )?;
+        positive(
+            "sac.temperature_learning_rate",
+            self.temperature_learning_rate,
+        )?;
+        in_range("sac.critics", self.critics, 1, 64)?;
+        in_range("sac.target_subset", self.target_subset, 1, self.critics)?;
+        in_range(
+            "sac.updates_per_decision",
+            self.updates_per_decision,
+            0.01,
+            100.0,
+        )
+    }
+}
+
+/// What RLPD adds to discrete SAC (section `[rlpd]`): symmetric sampling.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RlpdConfig {
+    /// Share of each batch drawn from the relabelled human windows (MAQ: half).
+    pub human_fraction: f64,
+}
+
+impl Default for RlpdConfig {
+    fn default() -> Self {
+        Self {
+            human_fraction: 0.5,
+        }
+    }
+}
+
+impl RlpdConfig {
+    pub(super) fn validate(&self) -> Result<(), ConfigError> {
+        open_interval("rlpd.human_fraction", self.human_fraction, 0.0, 1.0)
+    }
+}
+
+/// Implicit Q-learning over codes (MAQ's IQL settings): offline updates on the
+/// relabelled human data, then online fine-tuning.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IqlConfig {
+    pub batch_size: usize,
+    pub learning_rate: f64,
+    /// Expectile of the value regression.
+    pub expectile: f64,
+    /// Inverse temperature of the advantage weights.
+    pub temperature: f64,
+    /// Advantage weights are clamped at this.
+    pub max_weight: f64,
+    /// Global gradient-norm clip of every network.
+    pub gradient_clip: f64,
+    pub tau: f64,
+    /// Updates on human data before any acting (MAQ: 1e6).
+    pub offline_updates: u64,
+    /// Gradient steps per macro decision during fine-tuning.
+    pub updates_per_decision: f64,
+}
+
+impl Default for IqlConfig {
+    fn default() -> Self {
+        Self {
+            batch_size: 32,
+            learning_rate: 3e-4,
+            expectile: 0.7,
+            temperature: 3.0,
+            max_weight: 100.0,
+            gradient_clip: 1.0,
+            tau: 0.005,
+            offline_updates: 1_000_000,
+            updates_per_decision: 1.0,
+        }
+    }
+}
+
+impl IqlConfig {
+    pub(super) fn validate(&self) -> Result<(), ConfigError> {
+        in_range("iql.batch_size", self.batch_size, 1, 1 << 16)?;
+        positive("iql.learning_rate", self.learning_rate)?;
+        open_interval("iql.expectile", self.expectile, 0.0, 1.0)?;
+        positive("iql.temperature", self.temperature)?;
+        positive("iql.max_weight", self.max_weight)?;
+        positive("iql.gradient_clip", self.gradient_clip)?;
+        open_interval("iql.tau", self.tau, 0.0, 1.0 + 1e-12)?;
+        in_range(
+            "iql.offline_updates",
+            self.offline_updates,
+            0,
+            1_000_000_000,
+        )?;
+        in_range(
+            "iql.updates_per_decision",
+            self.updates_per_decision,
+            0.0,
+            100.0,
+        )
+    }
+}

@@ -1,0 +1,214 @@
+//! Implicit Q-learning over codes (Kostrikov et al. 2022) with MAQ's settings:
+//! `offline_updates` steps on the relabelled human windows alone, then online
+//! fine-tuning on human and online data together (sampled uniformly over both).
+//!
+//! Per update, top to bottom:
+//! 1. value:  expectile regression of V(s) onto min_k Q'_k(s, a) (expectile 0.7);
+//! 2. critics: Q_k(s, a) onto r + gamma (1 - d) V(s');
+//! 3. policy: advantage-weighted likelihood of the data's code,
+//!    weights exp(temperature * (Q'(s, a) - V(s))) clamped at `max_weight`;
+//! 4. Polyak-average the target critics.
+//!
+//! Every network's gradient norm is clipped at `gradient_clip`. The critics read
+//! the code one-hot next to the state, as MAQ's do.
+
+use std::collections::HashMap;
+
+use himaq_common::config::IqlConfig;
+use himaq_common::nets::mlp;
+use himaq_common::policy::PolicyNet;
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use tch::nn::{self, Module};
+use tch::{Device, Kind, TchError, Tensor};
+
+use super::{counter, load_variables, named_variables, Algorithm, Data, UpdateStats};
+use crate::optim::{soft_update, Adam};
+use crate::replay::Batch;
+
+/// Two critics Q(s, onehot(a)) -> scalar.
+struct TwinQ {
+    vs: nn::VarStore,
+    q: [nn::Sequential; 2],
+}
+
+impl TwinQ {
+    fn new(obs_dim: usize, codes: usize, hidden: usize, device: Device) -> Self {
+        let vs = nn::VarStore::new(device);
+        let q = [0, 1].map(|i| mlp(vs.root() / format!("q{i}"), obs_dim + codes, hidden, 1));
+        Self { vs, q }
+    }
+
+    /// (2 x B) values of the taken codes.
+    fn forward(&self, states: &Tensor, onehot: &Tensor) -> Tensor {
+        let x = Tensor::cat(&[states, onehot], 1);
+        Tensor::stack(&[self.q[0].forward(&x), self.q[1].forward(&x)], 0).squeeze_dim(2)
+    }
+}
+
+pub struct Iql {
+    cfg: IqlConfig,
+    gamma: f64,
+    codes: i64,
+    policy: PolicyNet,
+    policy_opt: Adam,
+    critics: TwinQ,
+    critic_opt: Adam,
+    target_critics: TwinQ,
+    value_vs: nn::VarStore,
+    value: nn::Sequential,
+    value_opt: Adam,
+    updates: u64,
+}
+
+impl Iql {
+    pub fn new(cfg: &IqlConfig, gamma: f64, policy: PolicyNet, device: Device) -> Self {
+        let (obs_dim, codes, hidden) = (policy.obs_dim, policy.codes, policy.hidden);
+        let critics = TwinQ::new(obs_dim, codes, hidden, device);
+        let mut target_critics = TwinQ::new(obs_dim, codes, hidden, device);
+        target_critics
+            .vs
+            .copy(&critics.vs)
+            .expect("same critic layout");
+        target_critics.vs.freeze();
+        let value_vs = nn::VarStore::new(device);
+        let value = mlp(value_vs.root() / "v", obs_dim, hidden, 1);
+        Self {
+            policy_opt: Adam::new(&policy.vs, cfg.learning_rate),
+            critic_opt: Adam::new(&critics.vs, cfg.learning_rate),
+            value_opt: Adam::new(&value_vs, cfg.learning_rate),
+            cfg: cfg.clone(),
+            gamma,
+            codes: codes as i64,
+            policy,
+            critics,
+            target_critics,
+            value_vs,
+            value,
+            updates: 0,
+        }
+    }
+
+    /// Offline: human data only. Online: uniform over human and online together.
+    fn sample(&self, data: &Data<'_>, rng: &mut ChaCha8Rng) -> Option<Batch> {
+        let device = self.policy.vs.device();
+        let n = self.cfg.batch_size;
+        let (human, online) = (data.human.len(), data.online.len());
+        if human + online < n {
+            return None;
+        }
+        let from_human = (0..n)
+            .filter(|_| rng.gen_range(0..human + online) < human)
+            .count();
+        let parts: Vec<Batch> = [(data.human, from_human), (data.online, n - from_human)]
+            .into_iter()
+            .filter(|(_, k)| *k > 0)
+            .map(|(replay, k)| replay.sample(k, rng, device))
+            .collect();
+        parts.into_iter().reduce(Batch::concat)
+    }
+
+    /// One IQL step on a batch.
+    pub fn update_on(&mut self, b: &Batch) -> UpdateStats {
+        let onehot = b.codes.one_hot(self.codes).to_kind(Kind::Float);
+        let target_q = tch::no_grad(|| {
+            self.target_critics
+                .forward(&b.states, &onehot)
+                .amin(0, false)
+        });
+
+        // 1. V(s) towards the expectile of the target Q-values.
+        let v = self.value.forward(&b.states).squeeze_dim(1);
+        let diff = &target_q - &v;
+        let weight = (diff.lt(0.0).to_kind(Kind::Float) - self.cfg.expectile).abs();
+        let value_loss = (weight * diff.square()).mean(Kind::Float);
+        self.value_opt
+            .backward_step_clip(&value_loss, self.cfg.gradient_clip);
+
+        // 2. Q(s, a) towards r + gamma V(s').
+        let target: Tensor = tch::no_grad(|| {
+            let next_v = self.value.forward(&b.next_states).squeeze_dim(1);
+            &b.rewards + (&b.terminals * -1.0 + 1.0) * next_v * self.gamma
+        });
+        let q = self.critics.forward(&b.states, &onehot);
+        let critic_loss = (&q - target.unsqueeze(0))
+            .square()
+            .mean_dim(1, false, Kind::Float)
+            .sum(Kind::Float);
+        self.critic_opt
+            .backward_step_clip(&critic_loss, self.cfg.gradient_clip);
+
+        // 3. Advantage-weighted regression onto the data's codes.
+        let weights = tch::no_grad(|| {
+            ((&target_q - v.detach()) * self.cfg.temperature)
+                .exp()
+                .clamp_max(self.cfg.max_weight)
+        });
+        let log_prob = self
+            .policy
+            .logits(&b.states)
+            .log_softmax(1, Kind::Float)
+            .gather(1, &b.codes.unsqueeze(1), false)
+            .squeeze_dim(1);
+        let policy_loss = -(&weights * log_prob).mean(Kind::Float);
+        self.policy_opt
+            .backward_step_clip(&policy_loss, self.cfg.gradient_clip);
+
+        // 4. Target critics.
+        soft_update(&mut self.target_critics.vs, &self.critics.vs, self.cfg.tau);
+        self.updates += 1;
+        UpdateStats(vec![
+            ("value_loss", value_loss.double_value(&[])),
+            ("critic_loss", critic_loss.double_value(&[])),
+            ("policy_loss", policy_loss.double_value(&[])),
+            ("q_mean", q.mean(Kind::Float).double_value(&[])),
+            (
+                "advantage_weight_mean",
+                weights.mean(Kind::Float).double_value(&[]),
+            ),
+        ])
+    }
+}
+
+impl Algorithm for Iql {
+    fn update(&mut self, data: &Data<'_>, rng: &mut ChaCha8Rng) -> Option<UpdateStats> {
+        let batch = self.sample(data, rng)?;
+        Some(self.update_on(&batch))
+    }
+
+    fn offline_updates(&self) -> u64 {
+        self.cfg.offline_updates
+    }
+
+    fn updates_per_decision(&self) -> f64 {
+        self.cfg.updates_per_decision
+    }
+
+    fn policy(&self) -> &PolicyNet {
+        &self.policy
+    }
+
+    fn state_tensors(&self) -> Vec<(String, Tensor)> {
+        let mut out = named_variables(&self.policy.vs, "actor");
+        out.extend(named_variables(&self.critics.vs, "critics"));
+        out.extend(named_variables(&self.target_critics.vs, "target_critics"));
+        out.extend(named_variables(&self.value_vs, "value"));
+        out.extend(self.policy_opt.state_tensors("actor_opt"));
+        out.extend(self.critic_opt.state_tensors("critic_opt"));
+        out.extend(self.value_opt.state_tensors("value_opt"));
+        out.push(("iql.updates".into(), Tensor::from(self.updates as i64)));
+        out
+    }
+
+    fn load_state(&mut self, saved: &HashMap<String, Tensor>) -> Result<(), TchError> {
+        load_variables(&mut self.policy.vs, saved, "actor")?;
+        load_variables(&mut self.critics.vs, saved, "critics")?;
+        load_variables(&mut self.target_critics.vs, saved, "target_critics")?;
+        load_variables(&mut self.value_vs, saved, "value")?;
+        self.policy_opt.load_state(saved, "actor_opt")?;
+        self.critic_opt.load_state(saved, "critic_opt")?;
+        self.value_opt.load_state(saved, "value_opt")?;
+        self.updates = counter(saved, "iql.updates")? as u64;
+        Ok(())
+    }
+}

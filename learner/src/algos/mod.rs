@@ -1,0 +1,88 @@
+//! The RL algorithms over subaction codes, one file each: [`discrete_sac`] (MAQ's
+//! "RLPD" when half of every batch is human data, plain SAC when none is) and
+//! [`iql`]. The learner loop drives them through [`Algorithm`].
+
+pub mod discrete_sac;
+pub mod iql;
+pub mod networks;
+
+#[cfg(test)]
+mod tests;
+
+use std::collections::HashMap;
+
+use himaq_common::policy::PolicyNet;
+use rand_chacha::ChaCha8Rng;
+use tch::{TchError, Tensor};
+
+use crate::replay::Replay;
+
+/// The data an update may draw from.
+pub struct Data<'a> {
+    pub online: &'a Replay,
+    /// Relabelled human windows (empty for SAC).
+    pub human: &'a Replay,
+}
+
+/// Named figures of one update (losses, Q estimates, entropy), for metrics.
+#[derive(Debug, Clone, Default)]
+pub struct UpdateStats(pub Vec<(&'static str, f64)>);
+
+pub trait Algorithm {
+    /// One gradient step; None while the data is too small to batch.
+    fn update(&mut self, data: &Data<'_>, rng: &mut ChaCha8Rng) -> Option<UpdateStats>;
+    /// Updates on human data alone, before any acting (IQL's offline stage).
+    fn offline_updates(&self) -> u64 {
+        0
+    }
+    /// Gradient steps per macro decision received (the UTD ratio).
+    fn updates_per_decision(&self) -> f64;
+    /// The policy the actors act with.
+    fn policy(&self) -> &PolicyNet;
+    /// Every network, target network, optimizer moment and counter, named.
+    fn state_tensors(&self) -> Vec<(String, Tensor)>;
+    /// Restores what `state_tensors` saved.
+    fn load_state(&mut self, saved: &HashMap<String, Tensor>) -> Result<(), TchError>;
+}
+
+/// Named variables of a VarStore under `prefix`, as copies safe to write later.
+pub(crate) fn named_variables(vs: &tch::nn::VarStore, prefix: &str) -> Vec<(String, Tensor)> {
+    let mut vars: Vec<(String, Tensor)> = vs
+        .variables()
+        .into_iter()
+        .map(|(name, t)| (format!("{prefix}.{name}"), t.detach().copy()))
+        .collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    vars
+}
+
+/// Loads what [`named_variables`] saved back into `vs`, checking every shape.
+pub(crate) fn load_variables(
+    vs: &mut tch::nn::VarStore,
+    saved: &HashMap<String, Tensor>,
+    prefix: &str,
+) -> Result<(), TchError> {
+    for (name, mut var) in vs.variables() {
+        let key = format!("{prefix}.{name}");
+        let t = saved
+            .get(&key)
+            .ok_or_else(|| TchError::FileFormat(format!("checkpoint lacks {key}")))?;
+        if t.size() != var.size() {
+            return Err(TchError::Shape(format!(
+                "{key}: saved {:?}, the network has {:?}",
+                t.size(),
+                var.size()
+            )));
+        }
+        tch::no_grad(|| var.copy_(t));
+    }
+    Ok(())
+}
+
+/// A scalar counter saved as a tensor.
+pub(crate) fn counter(saved: &HashMap<String, Tensor>, key: &str) -> Result<i64, TchError> {
+    saved
+        .get(key)
+        .map(|t| t.int64_value(&[]))
+        .ok_or_else(|| TchError::FileFormat(format!("checkpoint lacks {key}")))
+}

@@ -1,0 +1,79 @@
+//! Critic networks: an ensemble of MLPs obs -> hidden -> hidden -> codes (MAQ's
+//! critics), optionally with LayerNorm after each hidden layer (reference RLPD).
+
+use tch::nn::{self, Module};
+use tch::{Device, Tensor};
+
+pub struct CriticEnsemble {
+    pub vs: nn::VarStore,
+    members: Vec<nn::Sequential>,
+}
+
+impl CriticEnsemble {
+    pub fn new(
+        critics: usize,
+        obs_dim: usize,
+        hidden: usize,
+        codes: usize,
+        layer_norm: bool,
+        device: Device,
+    ) -> Self {
+        let vs = nn::VarStore::new(device);
+        let members = (0..critics)
+            .map(|i| {
+                critic_mlp(
+                    vs.root() / format!("q{i}"),
+                    obs_dim,
+                    hidden,
+                    codes,
+                    layer_norm,
+                )
+            })
+            .collect();
+        Self { vs, members }
+    }
+
+    pub fn len(&self) -> usize {
+        self.members.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.members.is_empty()
+    }
+
+    /// Q-values of every member: (critics x B x codes).
+    pub fn forward(&self, obs: &Tensor) -> Tensor {
+        Tensor::stack(
+            &self
+                .members
+                .iter()
+                .map(|m| m.forward(obs))
+                .collect::<Vec<_>>(),
+            0,
+        )
+    }
+}
+
+/// Linear, [LayerNorm], ReLU, Linear, [LayerNorm], ReLU, Linear; layers named as
+/// PyTorch numbers an `nn.Sequential`'s.
+pub fn critic_mlp(
+    path: nn::Path,
+    input: usize,
+    hidden: usize,
+    output: usize,
+    layer_norm: bool,
+) -> nn::Sequential {
+    let (i, h, o) = (input as i64, hidden as i64, output as i64);
+    let mut seq = nn::seq().add(nn::linear(&path / "0", i, h, Default::default()));
+    if layer_norm {
+        seq = seq.add(nn::layer_norm(&path / "ln0", vec![h], Default::default()));
+    }
+    seq = seq
+        .add_fn(|x| x.relu())
+        .add(nn::linear(&path / "2", h, h, Default::default()));
+    if layer_norm {
+        seq = seq.add(nn::layer_norm(&path / "ln2", vec![h], Default::default()));
+    }
+    seq.add_fn(|x| x.relu())
+        .add(nn::linear(&path / "4", h, o, Default::default()))
+}

@@ -1,0 +1,273 @@
+//! Learning-signal tests on a two-state chain whose best first code only pays off
+//! through the bootstrapped value of the next state, so a learner that ignores
+//! s', terminals, the critic target or the sign of the actor loss fails.
+//!
+//! State A (obs [1, 0]): code 0 -> B, reward 0; code 1 -> end, reward 0.5;
+//! codes 2, 3 -> end, reward 0. State B (obs [0, 1]): code 2 -> end, reward 1;
+//! others -> end, reward 0. With gamma 0.99 the best path is A -0-> B -2->, worth
+//! 0.99 at A against 0.5 for the myopic code 1.
+
+use std::collections::HashMap;
+
+use himaq_common::config::{DiscreteSacConfig, IqlConfig};
+use himaq_common::policy::PolicyNet;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use tch::{Device, Tensor};
+
+use super::discrete_sac::DiscreteSac;
+use super::iql::Iql;
+use super::{Algorithm, Data};
+use crate::replay::{Replay, Row};
+
+const A: [f32; 2] = [1.0, 0.0];
+const B: [f32; 2] = [0.0, 1.0];
+
+fn step(state: &[f32; 2], code: i64) -> (f32, [f32; 2], bool) {
+    match (state == &A, code) {
+        (true, 0) => (0.0, B, false),
+        (true, 1) => (0.5, A, true),
+        (true, _) => (0.0, A, true),
+        (false, 2) => (1.0, A, true),
+        (false, _) => (0.0, A, true),
+    }
+}
+
+/// Transitions from uniformly random codes in both states.
+fn random_data(n: usize, rng: &mut ChaCha8Rng) -> Replay {
+    let mut replay = Replay::new(n, 2);
+    for i in 0..n {
+        let state = if i % 2 == 0 { A } else { B };
+        let code = rng.gen_range(0..4);
+        let (reward, next, terminal) = step(&state, code);
+        replay.push_row(Row {
+            state: &state,
+            code,
+            reward,
+            next_state: &next,
+            terminal,
+        });
+    }
+    replay
+}
+
+fn greedy(policy: &PolicyNet, state: &[f32; 2]) -> i64 {
+    let obs = Tensor::from_slice(state).view([1, 2]);
+    tch::no_grad(|| policy.logits(&obs))
+        .argmax(1, false)
+        .int64_value(&[0])
+}
+
+fn seeded_policy() -> PolicyNet {
+    tch::manual_seed(0);
+    PolicyNet::new(2, 4, 32, Device::Cpu)
+}
+
+fn sac_config() -> DiscreteSacConfig {
+    DiscreteSacConfig {
+        batch_size: 64,
+        temperature: 0.02,
+        tau: 0.05,
+        target_update_every: 1,
+        ..Default::default()
+    }
+}
+
+#[test]
+fn discrete_sac_learns_the_bootstrapped_path() {
+    let _guard = crate::algos::tests::TORCH_SEED
+        .lock()
+        .unwrap_or_else(|e| e.into_inner());
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let online = random_data(512, &mut rng);
+    let empty = Replay::new(1, 2);
+    let mut sac = DiscreteSac::new(&sac_config(), 0.0, 0.99, seeded_policy(), Device::Cpu);
+    let mut last = None;
+    for _ in 0..1500 {
+        last = sac.update(
+            &Data {
+                online: &online,
+                human: &empty,
+            },
+            &mut rng,
+        );
+    }
+    let stats: HashMap<_, _> = last.unwrap().0.into_iter().collect();
+    assert!(stats["critic_loss"] < 0.05, "{stats:?}");
+    assert_eq!(greedy(sac.policy(), &B), 2, "B: the rewarding code");
+    assert_eq!(
+        greedy(sac.policy(), &A),
+        0,
+        "A: the code whose value comes through B"
+    );
+}
+
+#[test]
+fn rlpd_batches_are_half_human() {
+    let _guard = crate::algos::tests::TORCH_SEED
+        .lock()
+        .unwrap_or_else(|e| e.into_inner());
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    // Online data is uninformative (all code 3, reward 0); the human half shows
+    // the good path, and RLPD must learn from it.
+    let mut online = Replay::new(256, 2);
+    for i in 0..256 {
+        let state = if i % 2 == 0 { A } else { B };
+        online.push_row(Row {
+            state: &state,
+            code: 3,
+            reward: 0.0,
+            next_state: &A,
+            terminal: true,
+        });
+    }
+    let mut human = Replay::new(2, 2);
+    human.push_row(Row {
+        state: &A,
+        code: 0,
+        reward: 0.0,
+        next_state: &B,
+        terminal: false,
+    });
+    human.push_row(Row {
+        state: &B,
+        code: 2,
+        reward: 1.0,
+        next_state: &A,
+        terminal: true,
+    });
+    let mut rlpd = DiscreteSac::new(&sac_config(), 0.5, 0.99, seeded_policy(), Device::Cpu);
+    for _ in 0..1500 {
+        rlpd.update(
+            &Data {
+                online: &online,
+                human: &human,
+            },
+            &mut rng,
+        )
+        .unwrap();
+    }
+    assert_eq!(greedy(rlpd.policy(), &B), 2);
+    assert_eq!(greedy(rlpd.policy(), &A), 0);
+    // The same online data without the human half gives no reason to prefer 0.
+    let mut sac = DiscreteSac::new(&sac_config(), 0.0, 0.99, seeded_policy(), Device::Cpu);
+    for _ in 0..300 {
+        sac.update(
+            &Data {
+                online: &online,
+                human: &human,
+            },
+            &mut rng,
+        )
+        .unwrap();
+    }
+    assert_eq!(
+        greedy(sac.policy(), &A),
+        3,
+        "online-only SAC sees only code 3"
+    );
+}
+
+#[test]
+fn reference_rlpd_options_run() {
+    let _guard = crate::algos::tests::TORCH_SEED
+        .lock()
+        .unwrap_or_else(|e| e.into_inner());
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let online = random_data(256, &mut rng);
+    let cfg = DiscreteSacConfig {
+        critics: 10,
+        target_subset: 2,
+        critic_layer_norm: true,
+        learn_temperature: true,
+        ..sac_config()
+    };
+    let mut sac = DiscreteSac::new(&cfg, 0.5, 0.99, seeded_policy(), Device::Cpu);
+    for _ in 0..400 {
+        sac.update(
+            &Data {
+                online: &online,
+                human: &online,
+            },
+            &mut rng,
+        )
+        .unwrap();
+    }
+    assert_eq!(greedy(sac.policy(), &B), 2);
+}
+
+#[test]
+fn iql_extracts_the_best_data_code() {
+    let _guard = crate::algos::tests::TORCH_SEED
+        .lock()
+        .unwrap_or_else(|e| e.into_inner());
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let human = random_data(512, &mut rng);
+    let empty = Replay::new(1, 2);
+    // With uniformly random data, V(B) at expectile 0.7 is 0.44 (the expectile of
+    // {1, 0, 0, 0}), so Q(A, 0) = 0.43 < 0.5 and IQL rightly keeps code 1; at
+    // expectile 0.9, V(B) = 0.75 and the path through B wins.
+    let cfg = IqlConfig {
+        batch_size: 64,
+        tau: 0.05,
+        expectile: 0.9,
+        ..Default::default()
+    };
+    let mut iql = Iql::new(&cfg, 0.99, seeded_policy(), Device::Cpu);
+    for _ in 0..2500 {
+        iql.update(
+            &Data {
+                online: &empty,
+                human: &human,
+            },
+            &mut rng,
+        )
+        .unwrap();
+    }
+    assert_eq!(greedy(iql.policy(), &B), 2);
+    assert_eq!(greedy(iql.policy(), &A), 0);
+}
+
+#[test]
+fn state_round_trips_and_training_continues_identically() {
+    let _guard = crate::algos::tests::TORCH_SEED
+        .lock()
+        .unwrap_or_else(|e| e.into_inner());
+    let run = |stop_at: Option<usize>| -> Vec<f32> {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let online = random_data(256, &mut rng);
+        let mut sac = DiscreteSac::new(&sac_config(), 0.5, 0.99, seeded_policy(), Device::Cpu);
+        for i in 0..40 {
+            if Some(i) == stop_at {
+                let dir = tempfile::tempdir().unwrap();
+                let path = dir.path().join("learner.safetensors");
+                Tensor::write_safetensors(&sac.state_tensors(), &path).unwrap();
+                let saved: HashMap<String, Tensor> = Tensor::read_safetensors(&path)
+                    .unwrap()
+                    .into_iter()
+                    .collect();
+                tch::manual_seed(99); // fresh networks, different initial weights
+                sac = DiscreteSac::new(
+                    &sac_config(),
+                    0.5,
+                    0.99,
+                    PolicyNet::new(2, 4, 32, Device::Cpu),
+                    Device::Cpu,
+                );
+                sac.load_state(&saved).unwrap();
+            }
+            sac.update(
+                &Data {
+                    online: &online,
+                    human: &online,
+                },
+                &mut rng,
+            )
+            .unwrap();
+        }
+        sac.policy().flat_params()
+    };
+    assert_eq!(run(None), run(Some(17)));
+}
+
+pub(crate) static TORCH_SEED: std::sync::Mutex<()> = std::sync::Mutex::new(());

@@ -1,0 +1,206 @@
+//! What a resumed run needs, written as one folder that is swapped in whole:
+//! `checkpoints/resume/` holds `learner.safetensors` (every network, target
+//! network, optimizer moment and the algorithm's counters), `replay.safetensors`
+//! (online replay) and `state.json` (the loop's counters, the RNG position, the
+//! best evaluation). A new checkpoint is written to `resume.new/`, then renamed
+//! over the old one, so a crash mid-write leaves the previous one whole.
+//! `checkpoints/policy.safetensors` is the latest policy, for `himaq eval`.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use tch::Tensor;
+
+use crate::algos::Algorithm;
+use crate::evaluation::EvaluationResult;
+use crate::replay::Replay;
+use crate::runtime::LearnerCounters;
+
+pub const RESUME_DIR: &str = "resume";
+
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    #[error("writing the checkpoint in {path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("checkpoint tensors in {path}: {source}")]
+    Tensors {
+        path: PathBuf,
+        source: tch::TchError,
+    },
+    #[error("{path}: {source}")]
+    State {
+        path: PathBuf,
+        source: serde_json::Error,
+    },
+    #[error("no checkpoint to resume from in {0} (the run never checkpointed)")]
+    Missing(PathBuf),
+}
+
+/// Where the learner's RNG stands (ChaCha8: seed, stream, word position).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RngState {
+    pub seed: [u8; 32],
+    pub stream: u64,
+    /// u128 as a string: JSON numbers do not hold it.
+    pub word_pos: String,
+}
+
+impl RngState {
+    pub fn of(rng: &ChaCha8Rng) -> Self {
+        Self {
+            seed: rng.get_seed(),
+            stream: rng.get_stream(),
+            word_pos: rng.get_word_pos().to_string(),
+        }
+    }
+
+    pub fn restore(&self) -> Result<ChaCha8Rng, std::num::ParseIntError> {
+        let mut rng = <ChaCha8Rng as rand::SeedableRng>::from_seed(self.seed);
+        rng.set_stream(self.stream);
+        rng.set_word_pos(self.word_pos.parse()?);
+        Ok(rng)
+    }
+}
+
+/// The loop's own state.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct LoopState {
+    pub counters: LearnerCounters,
+    pub rng: RngState,
+    pub offline_updates_done: u64,
+    pub online_updates: u64,
+    pub next_evaluation_at: u64,
+    pub best: Option<EvaluationResult>,
+    pub evaluations: Vec<EvaluationResult>,
+    /// Actor generations to start from on resume, so episode ids never repeat.
+    pub next_generation: u64,
+    pub elapsed_s: f64,
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
+    move |source| CheckpointError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+fn tensors(path: &Path) -> impl FnOnce(tch::TchError) -> CheckpointError + '_ {
+    move |source| CheckpointError::Tensors {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Writes the resume folder and the latest policy under `checkpoints`.
+pub fn save(
+    checkpoints: &Path,
+    algo: &dyn Algorithm,
+    online: &Replay,
+    state: &LoopState,
+) -> Result<(), CheckpointError> {
+    std::fs::create_dir_all(checkpoints).map_err(io(checkpoints))?;
+    let fresh = checkpoints.join(format!("{RESUME_DIR}.new"));
+    if fresh.exists() {
+        std::fs::remove_dir_all(&fresh).map_err(io(&fresh))?;
+    }
+    std::fs::create_dir_all(&fresh).map_err(io(&fresh))?;
+    let learner = fresh.join("learner.safetensors");
+    Tensor::write_safetensors(&algo.state_tensors(), &learner).map_err(tensors(&learner))?;
+    let replay = fresh.join("replay.safetensors");
+    Tensor::write_safetensors(&online.state_tensors("online"), &replay)
+        .map_err(tensors(&replay))?;
+    let state_path = fresh.join("state.json");
+    let text = serde_json::to_string_pretty(state).map_err(|source| CheckpointError::State {
+        path: state_path.clone(),
+        source,
+    })?;
+    std::fs::write(&state_path, text).map_err(io(&state_path))?;
+    let current = checkpoints.join(RESUME_DIR);
+    let old = checkpoints.join(format!("{RESUME_DIR}.old"));
+    if current.exists() {
+        if old.exists() {
+            std::fs::remove_dir_all(&old).map_err(io(&old))?;
+        }
+        std::fs::rename(&current, &old).map_err(io(&current))?;
+    }
+    std::fs::rename(&fresh, &current).map_err(io(&fresh))?;
+    if old.exists() {
+        std::fs::remove_dir_all(&old).map_err(io(&old))?;
+    }
+    let policy = checkpoints.join("policy.safetensors");
+    algo.policy().vs.save(&policy).map_err(tensors(&policy))?;
+    Ok(())
+}
+
+/// What [`save`] wrote, read back.
+pub struct Saved {
+    pub learner: HashMap<String, Tensor>,
+    pub replay: HashMap<String, Tensor>,
+    pub state: LoopState,
+}
+
+/// Reads the resume folder (or, after a crash between the two renames, the old one).
+pub fn load(checkpoints: &Path) -> Result<Saved, CheckpointError> {
+    let dir = [RESUME_DIR.to_string(), format!("{RESUME_DIR}.old")]
+        .into_iter()
+        .map(|name| checkpoints.join(name))
+        .find(|d| d.join("state.json").is_file())
+        .ok_or_else(|| CheckpointError::Missing(checkpoints.to_path_buf()))?;
+    let read = |name: &str| -> Result<HashMap<String, Tensor>, CheckpointError> {
+        let path = dir.join(name);
+        Ok(Tensor::read_safetensors(&path)
+            .map_err(tensors(&path))?
+            .into_iter()
+            .collect())
+    };
+    let state_path = dir.join("state.json");
+    let text = std::fs::read_to_string(&state_path).map_err(io(&state_path))?;
+    let state = serde_json::from_str(&text).map_err(|source| CheckpointError::State {
+        path: state_path.clone(),
+        source,
+    })?;
+    Ok(Saved {
+        learner: read("learner.safetensors")?,
+        replay: read("replay.safetensors")?,
+        state,
+    })
+}
+
+/// Writes `params` as the best policy, with its evaluation, into `checkpoints/best/`.
+pub fn save_best(
+    checkpoints: &Path,
+    policy: &himaq_common::policy::PolicyNet,
+    params: &[f32],
+    result: &EvaluationResult,
+) -> Result<(), CheckpointError> {
+    let dir = checkpoints.join("best");
+    std::fs::create_dir_all(&dir).map_err(io(&dir))?;
+    let mut snapshot = himaq_common::policy::PolicyNet::new(
+        policy.obs_dim,
+        policy.codes,
+        policy.hidden,
+        tch::Device::Cpu,
+    );
+    snapshot
+        .load_flat(params)
+        .map_err(|e| CheckpointError::Tensors {
+            path: dir.clone(),
+            source: tch::TchError::Shape(e),
+        })?;
+    let path = dir.join("policy.safetensors");
+    snapshot.vs.save(&path).map_err(tensors(&path))?;
+    let json = dir.join("evaluation.json");
+    himaq_common::run_dir::write_atomically(
+        &json,
+        serde_json::to_string_pretty(result).map_err(|source| CheckpointError::State {
+            path: json.clone(),
+            source,
+        })?,
+    )
+    .map_err(io(&json))
+}

@@ -1,0 +1,266 @@
+//! Adam whose moments can be checkpointed. tch's optimizer keeps its state inside
+//! libtorch where it cannot be saved, so a resumed run would restart Adam cold;
+//! this one keeps the moments as tensors we own. The update is PyTorch's Adam
+//! (no weight decay, no amsgrad), so defaults match the Python originals.
+
+use std::collections::HashMap;
+
+use tch::nn::VarStore;
+use tch::{Kind, TchError, Tensor};
+
+pub struct Adam {
+    /// Trainable parameters, sorted by name (a stable order for saving).
+    params: Vec<(String, Tensor)>,
+    first_moment: Vec<Tensor>,
+    second_moment: Vec<Tensor>,
+    steps: i64,
+    pub learning_rate: f64,
+    beta1: f64,
+    beta2: f64,
+    eps: f64,
+}
+
+impl Adam {
+    /// Adam over every trainable variable of `vs` (PyTorch's betas and eps).
+    pub fn new(vs: &VarStore, learning_rate: f64) -> Self {
+        let mut params: Vec<(String, Tensor)> = vs
+            .variables()
+            .into_iter()
+            .filter(|(_, t)| t.requires_grad())
+            .collect();
+        params.sort_by(|a, b| a.0.cmp(&b.0));
+        let zeros = |params: &[(String, Tensor)]| -> Vec<Tensor> {
+            params.iter().map(|(_, p)| p.zeros_like()).collect()
+        };
+        Self {
+            first_moment: zeros(&params),
+            second_moment: zeros(&params),
+            params,
+            steps: 0,
+            learning_rate,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+        }
+    }
+
+    pub fn zero_grad(&mut self) {
+        for (_, p) in &mut self.params {
+            p.zero_grad();
+        }
+    }
+
+    /// Scales gradients so that their global L2 norm is at most `max_norm`.
+    pub fn clip_grad_norm(&mut self, max_norm: f64) {
+        tch::no_grad(|| {
+            let squares: Vec<Tensor> = self
+                .params
+                .iter()
+                .filter(|(_, p)| p.grad().defined())
+                .map(|(_, p)| p.grad().pow_tensor_scalar(2).sum(Kind::Float))
+                .collect();
+            if squares.is_empty() {
+                return;
+            }
+            let norm = Tensor::stack(&squares, 0)
+                .sum(Kind::Float)
+                .sqrt()
+                .double_value(&[]);
+            if norm > max_norm {
+                let scale = max_norm / (norm + 1e-6);
+                for (_, p) in &self.params {
+                    let mut grad = p.grad();
+                    if grad.defined() {
+                        let _ = grad.g_mul_scalar_(scale);
+                    }
+                }
+            }
+        });
+    }
+
+    /// One Adam step from the gradients already accumulated.
+    pub fn step(&mut self) {
+        self.steps += 1;
+        let (b1, b2) = (self.beta1, self.beta2);
+        let bias1 = 1.0 - b1.powi(self.steps as i32);
+        let bias2_sqrt = (1.0 - b2.powi(self.steps as i32)).sqrt();
+        let step_size = self.learning_rate / bias1;
+        tch::no_grad(|| {
+            for (i, (_, p)) in self.params.iter_mut().enumerate() {
+                let grad = p.grad();
+                if !grad.defined() {
+                    continue;
+                }
+                let m = &mut self.first_moment[i];
+                let new_m = &*m * b1 + &grad * (1.0 - b1);
+                m.copy_(&new_m);
+                let v = &mut self.second_moment[i];
+                let new_v = &*v * b2 + grad.square() * (1.0 - b2);
+                v.copy_(&new_v);
+                let denom = v.sqrt() / bias2_sqrt + self.eps;
+                let update = &*m / denom * step_size;
+                let _ = p.g_sub_(&update);
+            }
+        });
+    }
+
+    pub fn backward_step(&mut self, loss: &Tensor) {
+        self.zero_grad();
+        loss.backward();
+        self.step();
+    }
+
+    /// Gradient step with the global gradient norm clipped first.
+    pub fn backward_step_clip(&mut self, loss: &Tensor, max_norm: f64) {
+        self.zero_grad();
+        loss.backward();
+        self.clip_grad_norm(max_norm);
+        self.step();
+    }
+
+    /// The moments and step count, named under `prefix`, for a checkpoint.
+    pub fn state_tensors(&self, prefix: &str) -> Vec<(String, Tensor)> {
+        let mut out = vec![(format!("{prefix}.steps"), Tensor::from(self.steps))];
+        for (i, (name, _)) in self.params.iter().enumerate() {
+            out.push((
+                format!("{prefix}.m.{name}"),
+                self.first_moment[i].shallow_clone(),
+            ));
+            out.push((
+                format!("{prefix}.v.{name}"),
+                self.second_moment[i].shallow_clone(),
+            ));
+        }
+        out
+    }
+
+    /// Restores what [`Adam::state_tensors`] saved.
+    pub fn load_state(
+        &mut self,
+        saved: &HashMap<String, Tensor>,
+        prefix: &str,
+    ) -> Result<(), TchError> {
+        let get = |key: String| -> Result<&Tensor, TchError> {
+            saved
+                .get(&key)
+                .ok_or_else(|| TchError::FileFormat(format!("checkpoint lacks {key}")))
+        };
+        self.steps = get(format!("{prefix}.steps"))?.int64_value(&[]);
+        for (i, (name, p)) in self.params.iter().enumerate() {
+            for (moments, tag) in [
+                (&mut self.first_moment, "m"),
+                (&mut self.second_moment, "v"),
+            ] {
+                let t = get(format!("{prefix}.{tag}.{name}"))?;
+                if t.size() != p.size() {
+                    return Err(TchError::Shape(format!(
+                        "{prefix}.{tag}.{name}: saved {:?}, the network has {:?}",
+                        t.size(),
+                        p.size()
+                    )));
+                }
+                tch::no_grad(|| moments[i].copy_(t));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Polyak averaging: target <- (1 - tau) target + tau online, for variables with
+/// the same names in both stores.
+pub fn soft_update(target: &mut VarStore, online: &VarStore, tau: f64) {
+    let online = online.variables();
+    tch::no_grad(|| {
+        for (name, mut t) in target.variables() {
+            let o = &online[&name];
+            let mixed = &t * (1.0 - tau) + o * tau;
+            t.copy_(&mixed);
+        }
+    });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::nn::{self, Module};
+    use tch::Device;
+
+    /// The same steps as `torch.optim.Adam(lr=0.1)` on f(x) = sum((x - 3)^2) from
+    /// x = [0, 1]: values computed with PyTorch 2.13.
+    #[test]
+    fn matches_pytorch_adam_on_a_quadratic() {
+        let vs = VarStore::new(Device::Cpu);
+        let x = vs.root().var_copy("x", &Tensor::from_slice(&[0.0f64, 1.0]));
+        let mut adam = Adam::new(&vs, 0.1);
+        for _ in 0..3 {
+            let loss = (&x - 3.0).square().sum(Kind::Double);
+            adam.backward_step(&loss);
+        }
+        let got = Vec::<f64>::try_from(&x).unwrap();
+        // The store keeps f32, PyTorch's reference ran in f64.
+        for (g, want) in got.iter().zip([0.29961847654925267f64, 1.299376607953535]) {
+            assert!((g - want).abs() < 1e-6, "{got:?}");
+        }
+    }
+
+    #[test]
+    fn saved_moments_continue_bit_identically() {
+        let make = || {
+            tch::manual_seed(0);
+            let vs = VarStore::new(Device::Cpu);
+            let net = nn::linear(vs.root() / "l", 3, 2, Default::default());
+            (vs, net)
+        };
+        let input = Tensor::from_slice(&[0.5f32, -1.0, 2.0]).view([1, 3]);
+        let step = |net: &nn::Linear, adam: &mut Adam| {
+            adam.backward_step(&net.forward(&input).square().sum(Kind::Float));
+        };
+        let (vs_a, net_a) = make();
+        let mut adam_a = Adam::new(&vs_a, 1e-2);
+        for _ in 0..4 {
+            step(&net_a, &mut adam_a);
+        }
+        // Stop after two steps, save, restore into fresh networks, go on.
+        let (mut vs_b, net_b) = make();
+        let mut adam_b = Adam::new(&vs_b, 1e-2);
+        step(&net_b, &mut adam_b);
+        step(&net_b, &mut adam_b);
+        let saved: HashMap<String, Tensor> = adam_b
+            .state_tensors("opt")
+            .into_iter()
+            .map(|(k, t)| (k, t.copy()))
+            .collect();
+        let weights: Vec<(String, Tensor)> = vs_b
+            .variables()
+            .into_iter()
+            .map(|(k, t)| (k, t.copy()))
+            .collect();
+        let (vs_c, net_c) = make();
+        vs_b = vs_c;
+        for (name, t) in &weights {
+            tch::no_grad(|| vs_b.variables()[name].shallow_clone().copy_(t));
+        }
+        let mut adam_c = Adam::new(&vs_b, 1e-2);
+        adam_c.load_state(&saved, "opt").unwrap();
+        step(&net_c, &mut adam_c);
+        step(&net_c, &mut adam_c);
+        for (name, a) in vs_a.variables() {
+            assert!(
+                a.equal(&vs_b.variables()[&name]),
+                "{name} differs after resume"
+            );
+        }
+    }
+
+    #[test]
+    fn clipping_bounds_the_gradient_norm() {
+        let vs = VarStore::new(Device::Cpu);
+        let x = vs.root().var_copy("x", &Tensor::from_slice(&[0.0f64, 0.0]));
+        let mut adam = Adam::new(&vs, 0.1);
+        adam.zero_grad();
+        ((&x - 100.0).square().sum(Kind::Double)).backward();
+        adam.clip_grad_norm(1.0);
+        let norm = x.grad().norm().double_value(&[]);
+        assert!((norm - 1.0).abs() < 1e-5, "{norm}");
+    }
+}

@@ -1,0 +1,210 @@
+//! The RL stage end to end with the real processes, MuJoCo and iceoryx2: a short
+//! RLPD run on door whose metrics must show learning (the critics' advantage of
+//! the human codes rises, the policy's entropy falls below uniform, the UTD ratio
+//! holds), evaluation rounds with a best checkpoint, a stop and a resume that
+//! neither loses nor double-counts anything, and short IQL and SAC runs.
+
+use std::path::Path;
+
+use himaq_tests::{binary, door_demos, pretrain_small, run};
+use serde_json::Value;
+
+fn metrics(run_dir: &Path) -> Vec<Value> {
+    std::fs::read_to_string(run_dir.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+fn state(run_dir: &Path) -> Value {
+    serde_json::from_str(
+        &std::fs::read_to_string(run_dir.join("checkpoints/resume/state.json")).unwrap(),
+    )
+    .unwrap()
+}
+
+const SMALL: [&str; 7] = [
+    "log.interval_s=1",
+    "train.warmup_decisions=300",
+    "train.hidden_dim=64",
+    "sac.batch_size=64",
+    "train.eval_every_decisions=1000",
+    "train.eval_episodes=2",
+    "runtime.publish_weights_every=50",
+];
+
+fn train(args: &[&str], sets: &[&str], out: Option<&Path>) -> String {
+    let mut cmd = binary("himaq");
+    cmd.arg("train").args(args);
+    if let Some(out) = out {
+        cmd.arg("--out").arg(out);
+    }
+    for s in sets {
+        cmd.args(["--set", s]);
+    }
+    let (output, _, stderr) = run(&mut cmd);
+    assert!(output.status.success(), "{stderr}");
+    stderr
+}
+
+#[test]
+fn rlpd_learns_evaluates_stops_and_resumes() {
+    let Some(demos) = door_demos() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let pretrained = tmp.path().join("pretrain");
+    pretrain_small(&demos, &pretrained, 2, 1, 3);
+    let out = tmp.path().join("rlpd");
+    let p = pretrained.to_str().unwrap();
+    let sets: Vec<&str> = SMALL.iter().copied().filter(|s| !s.is_empty()).collect();
+    train(
+        &["--actors", "2", "--steps", "2500", "--pretrained", p],
+        &sets,
+        Some(&out),
+    );
+
+    let lines = metrics(&out);
+    let last = lines.last().unwrap();
+    let online: Vec<&Value> = lines
+        .iter()
+        .filter(|r| r["human_advantage"].is_f64())
+        .collect();
+    assert!(
+        online.len() >= 2,
+        "too few metrics lines with updates: {lines:?}"
+    );
+    let (first, latest) = (online[0], online[online.len() - 1]);
+    // The critics learn what the human half of RLPD's batches shows ...
+    let advantage = latest["human_advantage"].as_f64().unwrap();
+    assert!(
+        advantage > 1.0,
+        "human codes not preferred by the critics: {latest}"
+    );
+    assert!(latest["q_mean"].as_f64().unwrap() > first["q_mean"].as_f64().unwrap());
+    // ... and the actor follows them: well below the uniform policy's ln 64.
+    let entropy = latest["entropy"].as_f64().unwrap();
+    assert!(entropy < 0.5 * 64f64.ln(), "policy still uniform: {latest}");
+    // One update per macro decision after the warm-up, within the learner's lag bound.
+    let (decisions, updates) = (
+        last["macro_decisions"].as_u64().unwrap(),
+        last["updates"].as_u64().unwrap(),
+    );
+    assert!(decisions >= 2500);
+    assert!(
+        updates + 300 + 256 + 600 >= decisions && updates <= decisions - 300,
+        "{last}"
+    );
+
+    // Evaluation rounds came back, the best policy was kept, plots were drawn.
+    let st = state(&out);
+    assert!(!st["evaluations"].as_array().unwrap().is_empty(), "{st}");
+    assert!(out.join("checkpoints/best/policy.safetensors").is_file());
+    assert!(out.join("checkpoints/best/evaluation.json").is_file());
+    assert!(lines.iter().any(|r| r["eval_success_d4rl"].is_f64()));
+    for plot in ["return.svg", "success.svg", "losses.svg"] {
+        assert!(out.join("plots").join(plot).is_file(), "{plot} missing");
+    }
+
+    // Resume to a larger budget: everything continues from the checkpoint.
+    let before = st["counters"].clone();
+    let log = train(
+        &["--resume", out.to_str().unwrap(), "--steps", "3500"],
+        &[],
+        None,
+    );
+    assert!(log.contains("resumed at"), "{log}");
+    let after = state(&out);
+    for key in ["macro_decisions", "updates", "episodes", "env_steps"] {
+        assert!(
+            after["counters"][key].as_u64() > before[key].as_u64(),
+            "{key}: {} then {}",
+            before[key],
+            after["counters"][key]
+        );
+    }
+    assert_eq!(after["counters"]["order_violations"], 0);
+    // Episode ids went on past the first run's generations.
+    assert!(after["next_generation"].as_u64() > st["next_generation"].as_u64());
+    let resumed = metrics(&out);
+    let first_after = &resumed[lines.len()];
+    assert!(first_after["macro_decisions"].as_u64() >= before["macro_decisions"].as_u64());
+    assert!(first_after["updates"].as_u64() >= before["updates"].as_u64());
+    assert!(first_after["elapsed_s"].as_f64() >= last["elapsed_s"].as_f64());
+
+    // A finished run refuses to resume without a larger budget.
+    let (output, _, stderr) = run(binary("himaq").args(["train", "--resume"]).arg(&out));
+    assert!(!output.status.success());
+    assert!(stderr.contains("raise the budget with --steps"), "{stderr}");
+}
+
+#[test]
+fn iql_learns_offline_first_and_sac_needs_no_demos() {
+    let Some(demos) = door_demos() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let pretrained = tmp.path().join("pretrain");
+    pretrain_small(&demos, &pretrained, 2, 1, 3);
+    let p = pretrained.to_str().unwrap();
+    let iql = tmp.path().join("iql");
+    let log = train(
+        &[
+            "--algo",
+            "iql",
+            "--actors",
+            "2",
+            "--steps",
+            "600",
+            "--pretrained",
+            p,
+        ],
+        &[
+            "log.interval_s=1",
+            "train.hidden_dim=64",
+            "iql.offline_updates=400",
+            "train.eval_episodes=0",
+        ],
+        Some(&iql),
+    );
+    assert!(log.contains("offline updates 400/400"), "{log}");
+    let lines = metrics(&iql);
+    let offline: Vec<&Value> = lines.iter().filter(|r| r["phase"] == "offline").collect();
+    assert!(!offline.is_empty());
+    assert!(offline
+        .iter()
+        .all(|r| r["value_loss"].as_f64().unwrap().is_finite()));
+    let last = lines.last().unwrap();
+    assert!(last["macro_decisions"].as_u64().unwrap() >= 600);
+    assert!(last["updates"].as_u64().unwrap() >= 400 + 300, "{last}");
+
+    // SAC learns from online data alone: no demos needed once codebooks exist.
+    let sac = tmp.path().join("sac");
+    let mut cmd = binary("himaq");
+    cmd.args([
+        "train",
+        "--algo",
+        "sac",
+        "--actors",
+        "1",
+        "--steps",
+        "500",
+        "--pretrained",
+        p,
+    ])
+    .arg("--out")
+    .arg(&sac)
+    .args([
+        "--set",
+        "train.warmup_decisions=100",
+        "--set",
+        "train.hidden_dim=64",
+        "--set",
+        "train.eval_episodes=0",
+    ])
+    .env_remove("HIMAQ_DEMOS")
+    .env("HOME", tmp.path());
+    let (output, _, stderr) = run(&mut cmd);
+    assert!(output.status.success(), "{stderr}");
+    let last = metrics(&sac).pop().unwrap();
+    assert!(last["critic_loss"].as_f64().unwrap().is_finite(), "{last}");
+    assert_eq!(last["human_replay"], 0);
+    assert!(last["human_agreement"].is_null());
+}
