@@ -26,7 +26,8 @@ pub fn decode_macro(codebook: &MacroVqVae, state: &[f64], code: usize) -> Vec<f6
 pub struct Rollout {
     /// The observation before each executed primitive action.
     pub states: Vec<Vec<f64>>,
-    /// The executed primitive actions, clipped to [-1, 1] as the env applies them.
+    /// The primitive actions as decoded (the env clips them to [-1, 1]); the
+    /// demos record their actions unclipped too, and MAQ compares these.
     pub actions: Vec<Vec<f64>>,
     pub codes: Vec<usize>,
     pub episode_return: f64,

@@ -3,9 +3,12 @@
 
 use std::fmt::Write;
 
+#[derive(Debug, Clone, Default)]
 pub struct Series {
     pub name: String,
     pub points: Vec<(f64, f64)>,
+    /// A shaded band (x, low, high) around the line, e.g. mean +- std over seeds.
+    pub band: Vec<(f64, f64, f64)>,
 }
 
 pub struct LinePlot {
@@ -53,7 +56,28 @@ impl LinePlot {
                     .collect()
             })
             .collect();
-        let all = points.iter().flatten();
+        let bands: Vec<Vec<(f64, f64, f64)>> = self
+            .series
+            .iter()
+            .map(|s| {
+                s.band
+                    .iter()
+                    .filter(|(x, lo, hi)| {
+                        x.is_finite()
+                            && lo.is_finite()
+                            && hi.is_finite()
+                            && (!self.log_y || *lo > 0.0)
+                    })
+                    .map(|&(x, lo, hi)| (x, transform(lo), transform(hi)))
+                    .collect()
+            })
+            .collect();
+        let band_points: Vec<(f64, f64)> = bands
+            .iter()
+            .flatten()
+            .flat_map(|&(x, lo, hi)| [(x, lo), (x, hi)])
+            .collect();
+        let all = points.iter().flatten().chain(band_points.iter());
         let (mut x0, mut x1, mut y0, mut y1) = (
             f64::INFINITY,
             f64::NEG_INFINITY,
@@ -143,6 +167,23 @@ impl LinePlot {
         );
         for (n, (series, pts)) in self.series.iter().zip(&points).enumerate() {
             let color = COLORS[n % COLORS.len()];
+            let band = &bands[n];
+            if band.len() > 1 {
+                let outline: Vec<String> = band
+                    .iter()
+                    .map(|&(x, _, hi)| format!("{:.1},{:.1}", sx(x), sy(hi)))
+                    .chain(
+                        band.iter()
+                            .rev()
+                            .map(|&(x, lo, _)| format!("{:.1},{:.1}", sx(x), sy(lo))),
+                    )
+                    .collect();
+                let _ = writeln!(
+                    svg,
+                    r#"<polygon fill="{color}" fill-opacity="0.18" stroke="none" points="{}"/>"#,
+                    outline.join(" ")
+                );
+            }
             let path: Vec<String> = pts
                 .iter()
                 .map(|&(x, y)| format!("{:.1},{:.1}", sx(x), sy(y)))
@@ -177,6 +218,128 @@ impl LinePlot {
     }
 }
 
+/// Grouped bars with error whiskers: one group per category (e.g. a metric), one
+/// bar per series (e.g. an agent) holding (mean, std) for each category.
+pub struct BarChart {
+    pub title: String,
+    pub y_label: String,
+    pub categories: Vec<String>,
+    pub series: Vec<(String, Vec<(f64, f64)>)>,
+}
+
+impl BarChart {
+    pub fn to_svg(&self) -> String {
+        let values = self
+            .series
+            .iter()
+            .flat_map(|(_, v)| v.iter())
+            .filter(|(m, s)| m.is_finite() && s.is_finite());
+        let (mut y0, mut y1) = (0.0f64, 0.0f64);
+        for &(m, s) in values {
+            y0 = y0.min(m - s);
+            y1 = y1.max(m + s);
+        }
+        if y1 == y0 {
+            y1 = y0 + 1.0;
+        }
+        let pad = 0.05 * (y1 - y0);
+        let (y0, y1) = (y0 - pad, y1 + pad);
+        let (pw, ph) = (W - LEFT - RIGHT, H - TOP - BOTTOM);
+        let sy = |y: f64| TOP + (1.0 - (y - y0) / (y1 - y0)) * ph;
+        let groups = self.categories.len().max(1) as f64;
+        let bars = self.series.len().max(1) as f64;
+        let group_w = pw / groups;
+        let bar_w = group_w * 0.8 / bars;
+        let mut svg = String::new();
+        let _ = writeln!(
+            svg,
+            r#"<svg xmlns="http://www.w3.org/2000/svg" width="{W}" height="{H}" font-family="sans-serif" font-size="12">"#
+        );
+        let _ = writeln!(svg, r#"<rect width="100%" height="100%" fill="white"/>"#);
+        let _ = writeln!(
+            svg,
+            r#"<text x="{}" y="22" font-size="15" text-anchor="middle">{}</text>"#,
+            LEFT + pw / 2.0,
+            escape(&self.title)
+        );
+        for i in 0..=5 {
+            let fy = y0 + (y1 - y0) * i as f64 / 5.0;
+            let _ = writeln!(
+                svg,
+                r##"<line x1="{LEFT}" x2="{}" y1="{y}" y2="{y}" stroke="#ddd"/><text x="{}" y="{}" text-anchor="end">{}</text>"##,
+                LEFT + pw,
+                LEFT - 6.0,
+                sy(fy) + 4.0,
+                fmt_tick(fy),
+                y = sy(fy)
+            );
+        }
+        let _ = writeln!(
+            svg,
+            r##"<line x1="{LEFT}" x2="{}" y1="{y}" y2="{y}" stroke="#444"/>"##,
+            LEFT + pw,
+            y = sy(0.0)
+        );
+        for (g, category) in self.categories.iter().enumerate() {
+            let gx = LEFT + group_w * g as f64 + group_w * 0.1;
+            for (b, (_, values)) in self.series.iter().enumerate() {
+                let Some(&(mean, std)) = values.get(g) else {
+                    continue;
+                };
+                if !mean.is_finite() {
+                    continue;
+                }
+                let color = COLORS[b % COLORS.len()];
+                let x = gx + bar_w * b as f64;
+                let (top, bottom) = (sy(mean.max(0.0)), sy(mean.min(0.0)));
+                let _ = writeln!(
+                    svg,
+                    r#"<rect x="{x:.1}" y="{top:.1}" width="{:.1}" height="{:.1}" fill="{color}"/>"#,
+                    bar_w * 0.9,
+                    (bottom - top).max(0.5)
+                );
+                if std.is_finite() && std > 0.0 {
+                    let cx = x + bar_w * 0.45;
+                    let _ = writeln!(
+                        svg,
+                        r##"<line x1="{cx:.1}" x2="{cx:.1}" y1="{:.1}" y2="{:.1}" stroke="#222"/>"##,
+                        sy(mean - std),
+                        sy(mean + std)
+                    );
+                }
+            }
+            let _ = writeln!(
+                svg,
+                r#"<text x="{:.1}" y="{}" text-anchor="middle">{}</text>"#,
+                LEFT + group_w * (g as f64 + 0.5),
+                TOP + ph + 18.0,
+                escape(category)
+            );
+        }
+        let _ = writeln!(
+            svg,
+            r#"<text transform="translate(16 {}) rotate(-90)" text-anchor="middle">{}</text>"#,
+            TOP + ph / 2.0,
+            escape(&self.y_label)
+        );
+        for (b, (name, _)) in self.series.iter().enumerate() {
+            let ly = TOP + 14.0 + 18.0 * b as f64;
+            let _ = writeln!(
+                svg,
+                r#"<rect x="{}" y="{}" width="14" height="10" fill="{}"/><text x="{}" y="{}">{}</text>"#,
+                W - RIGHT + 12.0,
+                ly - 6.0,
+                COLORS[b % COLORS.len()],
+                W - RIGHT + 32.0,
+                ly + 4.0,
+                escape(name)
+            );
+        }
+        svg.push_str("</svg>\n");
+        svg
+    }
+}
+
 fn escape(text: &str) -> String {
     text.replace('&', "&amp;")
         .replace('<', "&lt;")
@@ -197,10 +360,12 @@ mod tests {
                 Series {
                     name: "train".into(),
                     points: vec![(0.0, 1.0), (1.0, 0.1), (2.0, 0.01)],
+                    band: vec![(0.0, 0.5, 2.0), (2.0, 0.005, 0.02)],
                 },
                 Series {
                     name: "test".into(),
                     points: vec![(0.0, 2.0), (1.0, f64::NAN), (2.0, 0.5)],
+                    ..Default::default()
                 },
             ],
             log_y: true,
@@ -208,5 +373,21 @@ mod tests {
         let svg = plot.to_svg();
         assert_eq!(svg.matches("<polyline").count(), 2);
         assert!(svg.contains("a &lt; b") && svg.ends_with("</svg>\n"));
+        assert_eq!(svg.matches("<polygon").count(), 1);
+        let bars = BarChart {
+            title: "scores".into(),
+            y_label: "normalised".into(),
+            categories: vec!["DTW_s".into(), "WD_s".into()],
+            series: vec![
+                ("HiMAQ".into(), vec![(0.8, 0.1), (-0.2, 0.0)]),
+                ("MAQ".into(), vec![(0.7, 0.05), (f64::NAN, 0.0)]),
+            ],
+        };
+        let svg = bars.to_svg();
+        assert_eq!(
+            svg.matches("<rect x=").count(),
+            3 + 2,
+            "three bars and two legend keys"
+        );
     }
 }

@@ -28,6 +28,23 @@ impl Task {
     }
 
     /// Length of the observation vector (D4RL's `-v1` observation).
+    /// D4RL's reference returns (random, expert) for `<task>-human-v0`, from its
+    /// `infos.py`: the normalised score is 100 (R - random) / (expert - random).
+    pub fn d4rl_reference_returns(self) -> (f64, f64) {
+        match self {
+            Task::Door => (-56.512833, 2880.5693087298737),
+            Task::Hammer => (-274.856578, 12794.134825156867),
+            Task::Pen => (96.262799, 3076.8331017826877),
+            Task::Relocate => (-6.425911, 4233.877797728884),
+        }
+    }
+
+    /// D4RL's normalised score of an episode return.
+    pub fn d4rl_score(self, episode_return: f64) -> f64 {
+        let (random, expert) = self.d4rl_reference_returns();
+        100.0 * (episode_return - random) / (expert - random)
+    }
+
     pub fn obs_dim(self) -> usize {
         match self {
             Task::Door => 39,

@@ -24,7 +24,7 @@ pub fn run(command: &BenchCommand) -> anyhow::Result<ExitCode> {
 }
 
 fn metrics(args: &BenchMetricsArgs) -> anyhow::Result<ExitCode> {
-    use himaq_common::metrics::{dtw_exact, fastdtw};
+    use himaq_common::metrics::{dtw_exact, emd, fastdtw, standardize_together};
     use rand::{Rng, SeedableRng};
     let (n, m, dim) = (200, 270, 39);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
@@ -49,11 +49,33 @@ fn metrics(args: &BenchMetricsArgs) -> anyhow::Result<ExitCode> {
     };
     let rust_fast = time(&|a, b| fastdtw(a, b, dim, 1).expect("valid"));
     let rust_exact = time(&|a, b| dtw_exact(a, b, dim, None).expect("valid"));
+    // WD's inputs: an agent episode against the points of three test demos,
+    // standardised together as MAQ does.
+    let emd_pairs: Vec<(Vec<f64>, Vec<f64>)> = (0..args.pairs)
+        .map(|_| {
+            let (agent, demos) = (walk(n), [walk(m), walk(m), walk(m)].concat());
+            let (agent, demos) =
+                standardize_together(&agent, &[demos.as_slice()], dim).expect("valid");
+            (agent, demos.concat())
+        })
+        .collect();
+    let emd_m = emd_pairs[0].1.len() / dim;
+    let start = std::time::Instant::now();
+    let mut rust_emd_values = Vec::new();
+    for _ in 0..args.repeats {
+        rust_emd_values = emd_pairs
+            .iter()
+            .map(|(a, b)| emd(a, b, dim).expect("valid"))
+            .collect();
+    }
+    let rust_emd = start.elapsed().as_secs_f64() / (args.repeats * emd_pairs.len()) as f64;
     let rows = |x: &[f64]| x.chunks(dim).map(|r| r.to_vec()).collect::<Vec<_>>();
     let request = serde_json::json!({
         "pairs": pairs.iter().map(|(a, b)| (rows(a), rows(b))).collect::<Vec<_>>(), "repeats": args.repeats,
+        "emd_pairs": emd_pairs.iter().map(|(a, b)| (rows(a), rows(b))).collect::<Vec<_>>(),
     });
-    let python = reference::run_script("bench_metrics.py", &request.to_string()).and_then(|v| {
+    let reply = reference::run_script("bench_metrics.py", &request.to_string());
+    let python = reply.clone().and_then(|v| {
         v["fastdtw_s"]
             .as_f64()
             .ok_or_else(|| "no figure".to_string())
@@ -68,7 +90,35 @@ fn metrics(args: &BenchMetricsArgs) -> anyhow::Result<ExitCode> {
         Ok(p) => println!("  python fastdtw     {p:.5}   -> rust fastdtw mode {:.1}x faster, rust exact {:.1}x faster", p / rust_fast, p / rust_exact),
         Err(err) => println!("  python fastdtw     -   ({err})"),
     }
-    println!("  EMD vs ot.emd2: not measured yet (the exact EMD solver has not landed)");
+    println!(
+        "EMD (WD), {n} agent points x {emd_m} demo points, {dim} dims, standardised, {} pairs x {} repeats (seconds per distance)",
+        args.pairs, args.repeats
+    );
+    println!("  rust network simplex          {rust_emd:.5}");
+    match reply {
+        Ok(v) => {
+            let (full, only) = (
+                v["emd_s"].as_f64().unwrap_or(f64::NAN),
+                v["emd2_only_s"].as_f64().unwrap_or(f64::NAN),
+            );
+            let worst = v["emd_values"]
+                .as_array()
+                .map(|vals| {
+                    vals.iter()
+                        .zip(&rust_emd_values)
+                        .map(|(p, r)| ((p.as_f64().unwrap_or(f64::NAN) - r) / r).abs())
+                        .fold(0.0, f64::max)
+                })
+                .unwrap_or(f64::NAN);
+            println!(
+                "  python ot.dist + ot.emd2      {full:.5}   -> rust {:.1}x faster",
+                full / rust_emd
+            );
+            println!("  python ot.emd2 alone          {only:.5}   -> rust (with its cost matrix) {:.1}x faster", only / rust_emd);
+            println!("  largest relative difference of the distances: {worst:.1e}");
+        }
+        Err(err) => println!("  python ot.emd2     -   ({err})"),
+    }
     Ok(ExitCode::SUCCESS)
 }
 

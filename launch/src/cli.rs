@@ -66,6 +66,17 @@ pub enum Command {
         after_help = "Examples:\n  himaq control runs/door-rlpd-l2-s1-... pause\n  himaq control runs/door-rlpd-l2-s1-... evaluate --episodes 10"
     )]
     Control(ControlArgs),
+    /// Deterministic evaluation of a run's best checkpoint: success, D4RL score and
+    /// the human-likeness distances (raw and normalised); writes <run>/eval/.
+    #[command(
+        after_help = "Examples:\n  himaq eval runs/door-rlpd-l2-s1-... --episodes 100\n  himaq eval runs/door-rlpd-l2-s1-... --json --dtw fast    # MAQ's fastdtw\n\nD_random and D_human are computed on first use and cached in <run>/eval/reference.json."
+    )]
+    Eval(EvalArgs),
+    /// The paper's tables (markdown + CSV) and plots for a set of evaluated runs.
+    #[command(
+        after_help = "Example:\n  himaq report runs/door-rlpd-l2-s1-... runs/door-rlpd-l2-s10-... --out reports/door\n\nRuns are grouped into agents by task, algorithm and levels; each needs `himaq eval` first."
+    )]
+    Report(ReportArgs),
     /// Train the macro-action codebooks from demonstrations; writes a run folder.
     #[command(
         after_help = "Examples:\n  himaq pretrain --task door --levels 2 --seed 1\n  himaq pretrain --task door --levels 1 --seed 10 --out runs/maq-door-s10\n  himaq pretrain --task pen --set codebook.horizon=8 --set codebook.alpha=2"
@@ -147,6 +158,54 @@ pub struct ControlArgs {
     /// One actor's id (default: all actors).
     #[arg(long)]
     pub actor: Option<u32>,
+}
+
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// A training run's folder.
+    pub run: PathBuf,
+    #[arg(long, default_value_t = 100)]
+    pub episodes: usize,
+    /// One JSON object on stdout instead of the markdown table.
+    #[arg(long)]
+    pub json: bool,
+    /// Exact DTW (default) or the `fastdtw` package's approximation at radius 1 (MAQ's).
+    #[arg(long, value_enum, default_value_t = DtwChoice::Exact)]
+    pub dtw: DtwChoice,
+    /// Episodes of uniformly random primitive actions for D_random.
+    #[arg(long, default_value_t = 100)]
+    pub random_episodes: usize,
+    /// Which policy: the best by evaluation success (default), or the latest.
+    #[arg(long, value_enum, default_value_t = CheckpointChoice::Best)]
+    pub checkpoint: CheckpointChoice,
+    /// Threads for rollouts and distances (default: one per core).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// A demo file or folder (default: the run's data.demos, HIMAQ_DEMOS, ...).
+    #[arg(long)]
+    pub demos: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum DtwChoice {
+    Exact,
+    Fast,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum CheckpointChoice {
+    Best,
+    Latest,
+}
+
+#[derive(Debug, Args)]
+pub struct ReportArgs {
+    /// Evaluated training runs.
+    #[arg(required = true)]
+    pub runs: Vec<PathBuf>,
+    /// Where the tables and plots go (default: reports/report-<time>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]

@@ -7,7 +7,9 @@ mod config_cmd;
 mod control_cmd;
 mod demos_cmd;
 mod doctor;
+mod eval_cmd;
 mod pretrain_cmd;
+mod report_cmd;
 mod supervisor;
 mod train_cmd;
 
@@ -24,6 +26,8 @@ fn main() -> std::process::ExitCode {
         cli::Command::Pretrain(args) => pretrain_cmd::run(&args),
         cli::Command::Train(args) => train_cmd::run(&args),
         cli::Command::Control(args) => control_cmd::run(&args),
+        cli::Command::Eval(args) => eval_cmd::run(&args),
+        cli::Command::Report(args) => report_cmd::run(&args),
     };
     match outcome {
         Ok(code) => code,

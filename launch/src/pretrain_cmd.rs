@@ -106,6 +106,7 @@ fn write_plots(dir: &Path, history: &[EpochReport]) -> std::io::Result<()> {
             .iter()
             .filter_map(|r| f(r).map(|y| (r.epoch as f64, y)))
             .collect(),
+        ..Default::default()
     };
     let recon = LinePlot {
         title: "Reconstruction error".into(),

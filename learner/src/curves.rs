@@ -30,6 +30,7 @@ pub fn write(run_dir: &Path) -> std::io::Result<()> {
     let named = |name: &str, key: &str| Series {
         name: name.to_string(),
         points: series(&records, key),
+        ..Default::default()
     };
     let plots = [
         (

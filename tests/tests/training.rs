@@ -131,6 +131,84 @@ fn rlpd_learns_evaluates_stops_and_resumes() {
     assert!(first_after["updates"].as_u64() >= before["updates"].as_u64());
     assert!(first_after["elapsed_s"].as_f64() >= last["elapsed_s"].as_f64());
 
+    // Evaluation: the interface's JSON, references cached on first use.
+    let eval = |extra: &[&str]| {
+        let (output, stdout, stderr) = run(binary("himaq")
+            .arg("eval")
+            .arg(&out)
+            .args(["--episodes", "2", "--random-episodes", "2", "--json"])
+            .args(extra));
+        assert!(output.status.success(), "{stderr}");
+        (serde_json::from_str::<Value>(&stdout).unwrap(), stderr)
+    };
+    let (e, log) = eval(&[]);
+    assert!(log.contains("computing D_random"), "{log}");
+    for key in [
+        "task",
+        "algo",
+        "levels",
+        "seed",
+        "episodes",
+        "success_d4rl",
+        "success_final",
+        "d4rl_score",
+    ] {
+        assert!(!e[key].is_null(), "{key} missing: {e}");
+    }
+    for key in ["dtw_s", "dtw_a", "wd_s", "wd_a"] {
+        let (raw, norm) = (
+            e[key]["raw"].as_f64().unwrap(),
+            e[key]["normalized"].as_f64().unwrap(),
+        );
+        assert!(raw > 0.0 && norm.is_finite(), "{key}: {e}");
+        let (r, h) = (
+            e["reference"]["random"][key].as_f64().unwrap(),
+            e["reference"]["human"][key].as_f64().unwrap(),
+        );
+        assert!(
+            ((r - raw) / (r - h) - norm).abs() < 1e-9,
+            "{key}: the spec's formula"
+        );
+    }
+    assert_eq!(e["checkpoint"], "best");
+    let (again, log) = eval(&[]);
+    assert!(
+        log.contains("from") && !log.contains("computing D_random"),
+        "{log}"
+    );
+    assert_eq!(
+        again["dtw_s"], e["dtw_s"],
+        "deterministic episodes: same distances"
+    );
+    assert!(out.join("eval/eval.md").is_file());
+    let (fast, _) = eval(&["--dtw", "fast"]);
+    assert!(
+        fast["dtw_s"]["raw"].as_f64() >= e["dtw_s"]["raw"].as_f64().map(|v| v - 1e-9),
+        "fastdtw >= exact"
+    );
+
+    // The report over the (one-seed) run.
+    let report = tmp.path().join("report");
+    let (output, stdout, stderr) = run(binary("himaq")
+        .arg("report")
+        .arg(&out)
+        .arg("--out")
+        .arg(&report));
+    assert!(output.status.success(), "{stderr}");
+    assert!(
+        stdout.contains("| HiMAQ+RLPD | door | 1 |") && stdout.contains("Average"),
+        "{stdout}"
+    );
+    for file in [
+        "report.md",
+        "report.csv",
+        "plots/scores.svg",
+        "plots/return.svg",
+        "plots/success.svg",
+    ] {
+        assert!(report.join(file).is_file(), "{file} missing");
+    }
+
     // A finished run refuses to resume without a larger budget.
     let (output, _, stderr) = run(binary("himaq").args(["train", "--resume"]).arg(&out));
     assert!(!output.status.success());

@@ -90,3 +90,46 @@ fn bad_inputs_are_errors_not_numbers() {
     );
     assert_eq!(fastdtw(&[1.0], &[1.0], 0, 1), Err(MetricError::ZeroDim));
 }
+
+fn reference_emd(a: &[f64], b: &[f64], dim: usize) -> f64 {
+    let rows = |x: &[f64]| x.chunks(dim).map(|r| r.to_vec()).collect::<Vec<_>>();
+    let request = serde_json::json!({ "a": rows(a), "b": rows(b) });
+    let v = reference::run_script("emd_reference.py", &request.to_string()).unwrap();
+    v["emd"].as_f64().unwrap()
+}
+
+/// Real sizes: an agent episode against the 2-3 test demos' points together.
+#[test]
+fn emd_matches_pot() {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+    for (n, m, dim) in [
+        (100, 3 * 223, 24),
+        (200, 810, 39),
+        (300, 2 * 300, 46),
+        (137, 251, 28),
+        (5, 7, 2),
+    ] {
+        let (a, b) = (random_walk(&mut rng, n, dim), random_walk(&mut rng, m, dim));
+        close(emd(&a, &b, dim).unwrap(), reference_emd(&a, &b, dim), "EMD");
+    }
+}
+
+#[test]
+fn emd_basics() {
+    // Same sets: 0. One point against two: the mean distance.
+    let a = [0.0, 0.0, 1.0, 0.0, 0.0, 2.0];
+    assert_eq!(emd(&a, &a, 2).unwrap(), 0.0);
+    assert!((emd(&[0.0, 0.0], &[3.0, 4.0, 0.0, 1.0], 2).unwrap() - 3.0).abs() < 1e-12);
+    // 1-D: the sorted matching. {0, 1} against {0, 1, 2, 3}: each point splits in two.
+    let d = emd(&[0.0, 1.0], &[0.0, 1.0, 2.0, 3.0], 1).unwrap();
+    assert!((d - 1.0).abs() < 1e-12, "{d}");
+    assert!(matches!(emd(&[], &a, 2), Err(MetricError::Empty { .. })));
+    assert!(matches!(
+        emd(&a, &[1.0, f64::NAN], 2),
+        Err(MetricError::NonFinite { .. })
+    ));
+    assert!(matches!(
+        emd(&a, &[1.0, 2.0, 3.0], 2),
+        Err(MetricError::Ragged { .. })
+    ));
+}

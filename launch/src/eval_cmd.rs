@@ -1,0 +1,381 @@
+//! `himaq eval RUN`: deterministic rollouts of a run's best (or latest) policy on
+//! the evaluation seeds, success under both rules, the D4RL normalised score, and
+//! the human-likeness distances to the test-split demos, raw and normalised by
+//! D_random (uniformly random primitive actions) and D_human (the train-split
+//! demos against the test split). The two references are computed once per run
+//! and cached in `<run>/eval/reference.json`; results go to `<run>/eval/eval.json`
+//! and `eval.md`.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::Context;
+use himaq_actor::assets;
+use himaq_actor::env::AdroitEnv;
+use himaq_actor::macro_actor::derive_seed;
+use himaq_actor::rollout::{self, evaluation_seed};
+use himaq_common::codebook::MacroVqVae;
+use himaq_common::config::{self, TrainConfig};
+use himaq_common::demos::{self, Demonstration};
+use himaq_common::metrics::likeness::{self, Distances, DtwMode, Trajectory};
+use himaq_common::policy::PolicyNet;
+use rand::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+use tch::Device;
+
+use crate::cli::{CheckpointChoice, DtwChoice, EvalArgs};
+
+/// One rolled-out episode, reduced to what evaluation needs.
+struct Episode {
+    trajectory: Trajectory,
+    episode_return: f64,
+    success_d4rl: bool,
+    success_final: bool,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct ReferenceKey {
+    task: String,
+    demos: PathBuf,
+    train_episodes: Vec<usize>,
+    test_episodes: Vec<usize>,
+    dtw: DtwMode,
+    random_episodes: usize,
+    seed: u64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct References {
+    key: ReferenceKey,
+    random: Distances,
+    human: Distances,
+    random_success_d4rl: f64,
+}
+
+pub fn run(args: &EvalArgs) -> anyhow::Result<ExitCode> {
+    let run_dir = &args.run;
+    let cfg: TrainConfig = config::resolve(Some(&run_dir.join("config.toml")), &[])
+        .with_context(|| format!("{} is not a training run", run_dir.display()))?;
+    anyhow::ensure!(args.episodes > 0, "--episodes must be at least 1");
+    let task = cfg.run.task;
+    let threads = args
+        .threads
+        .unwrap_or_else(|| {
+            std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1)
+        })
+        .max(1);
+    tch::set_num_threads(1);
+    let pretrained = cfg
+        .train
+        .pretrained
+        .clone()
+        .context("config.toml has no train.pretrained")?;
+    let (policy_path, which) = checkpoint(run_dir, args.checkpoint)?;
+    let (train_eps, test_eps) = splits(&pretrained)?;
+    let source = demos::locate(task, args.demos.as_deref().or(cfg.data.demos.as_deref()))?;
+    let loaded = demos::load(&source, task)?;
+    anyhow::ensure!(
+        train_eps.iter().chain(&test_eps).all(|&e| e < loaded.len()),
+        "{} holds {} demos, fewer than the pretraining run's split names",
+        source.path.display(),
+        loaded.len()
+    );
+    let as_trajectory = |d: &Demonstration| Trajectory {
+        states: d.observations.data.clone(),
+        actions: d.actions.data.clone(),
+    };
+    let test: Vec<Trajectory> = test_eps
+        .iter()
+        .map(|&e| as_trajectory(&loaded[e]))
+        .collect();
+    let train: Vec<Trajectory> = train_eps
+        .iter()
+        .map(|&e| as_trajectory(&loaded[e]))
+        .collect();
+    let mode = match args.dtw {
+        DtwChoice::Exact => DtwMode::Exact,
+        DtwChoice::Fast => DtwMode::Fast,
+    };
+    let (obs_dim, act_dim) = (task.obs_dim(), task.act_dim());
+    let eval_dir = run_dir.join("eval");
+    std::fs::create_dir_all(&eval_dir)?;
+
+    let key = ReferenceKey {
+        task: task.name().into(),
+        demos: source.path.canonicalize().unwrap_or(source.path.clone()),
+        train_episodes: train_eps.clone(),
+        test_episodes: test_eps.clone(),
+        dtw: mode,
+        random_episodes: args.random_episodes,
+        seed: cfg.run.seed,
+    };
+    let reference_file = eval_dir.join("reference.json");
+    let cached: Option<References> = std::fs::read_to_string(&reference_file)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .filter(|r: &References| r.key == key);
+    let references = match cached {
+        Some(r) => {
+            tracing::info!("D_random and D_human from {}", reference_file.display());
+            r
+        }
+        None => {
+            tracing::info!(
+                "computing D_random ({} random episodes) and D_human ({} train demos)",
+                args.random_episodes,
+                train.len()
+            );
+            let random = parallel(args.random_episodes, threads, |i| random_episode(&cfg, i))?;
+            let random_d = parallel(random.len(), threads, |i| {
+                Ok(likeness::distances(
+                    &random[i].trajectory,
+                    &test,
+                    obs_dim,
+                    act_dim,
+                    mode,
+                )?)
+            })?;
+            let human_d = parallel(train.len(), threads, |i| {
+                Ok(likeness::distances(
+                    &train[i], &test, obs_dim, act_dim, mode,
+                )?)
+            })?;
+            let r = References {
+                key,
+                random: Distances::mean(&random_d),
+                human: Distances::mean(&human_d),
+                random_success_d4rl: random.iter().filter(|e| e.success_d4rl).count() as f64
+                    / random.len().max(1) as f64,
+            };
+            himaq_common::run_dir::write_atomically(
+                &reference_file,
+                serde_json::to_string_pretty(&r)?,
+            )?;
+            r
+        }
+    };
+
+    tracing::info!(
+        "{} deterministic episodes with the {which} policy ({})",
+        args.episodes,
+        policy_path.display()
+    );
+    let episodes = parallel(args.episodes, threads, |i| {
+        agent_episode(&cfg, &pretrained, &policy_path, i)
+    })?;
+    let per_episode = parallel(episodes.len(), threads, |i| {
+        Ok(likeness::distances(
+            &episodes[i].trajectory,
+            &test,
+            obs_dim,
+            act_dim,
+            mode,
+        )?)
+    })?;
+    let raw = Distances::mean(&per_episode);
+    let normalized = raw.normalized(&references.random, &references.human);
+    let n = episodes.len() as f64;
+    let mean_return = episodes.iter().map(|e| e.episode_return).sum::<f64>() / n;
+    let pair = |raw: f64, norm: f64| serde_json::json!({ "raw": raw, "normalized": norm });
+    let result = serde_json::json!({
+        "task": task.name(), "algo": cfg.train.algo.name(), "levels": cfg.codebook.levels, "seed": cfg.run.seed,
+        "episodes": episodes.len(),
+        "success_d4rl": episodes.iter().filter(|e| e.success_d4rl).count() as f64 / n,
+        "success_final": episodes.iter().filter(|e| e.success_final).count() as f64 / n,
+        "d4rl_score": task.d4rl_score(mean_return),
+        "return": mean_return,
+        "dtw_s": pair(raw.dtw_s, normalized.dtw_s), "dtw_a": pair(raw.dtw_a, normalized.dtw_a),
+        "wd_s": pair(raw.wd_s, normalized.wd_s), "wd_a": pair(raw.wd_a, normalized.wd_a),
+        "dtw_mode": mode, "checkpoint": which, "policy": policy_path,
+        "reference": { "random": references.random, "human": references.human, "random_episodes": args.random_episodes, "random_success_d4rl": references.random_success_d4rl },
+        "test_episodes": test_eps, "seed_rule": "episode i resets with derive_seed(run seed, \"eval\", i), the same seeds as the training run's evaluation rounds",
+    });
+    himaq_common::run_dir::write_atomically(
+        &eval_dir.join("eval.json"),
+        serde_json::to_string_pretty(&result)?,
+    )?;
+    let table = markdown(&result);
+    himaq_common::run_dir::write_atomically(&eval_dir.join("eval.md"), &table)?;
+    if args.json {
+        println!("{result}");
+    } else {
+        print!("{table}");
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn markdown(r: &serde_json::Value) -> String {
+    let f = |v: &serde_json::Value| v.as_f64().map_or("-".to_string(), |x| format!("{x:.3}"));
+    let mut out = format!(
+        "{} {} (levels {}), seed {}, {} episodes, {} policy, DTW {}\n\n",
+        r["task"].as_str().unwrap_or(""),
+        r["algo"].as_str().unwrap_or(""),
+        r["levels"],
+        r["seed"],
+        r["episodes"],
+        r["checkpoint"].as_str().unwrap_or(""),
+        r["dtw_mode"].as_str().unwrap_or("")
+    );
+    out += "| success (D4RL) | success (final step) | D4RL score | return |\n| --- | --- | --- | --- |\n";
+    out += &format!(
+        "| {} | {} | {:.1} | {:.1} |\n\n",
+        f(&r["success_d4rl"]),
+        f(&r["success_final"]),
+        r["d4rl_score"].as_f64().unwrap_or(f64::NAN),
+        r["return"].as_f64().unwrap_or(f64::NAN)
+    );
+    out += "| distance | agent (raw) | normalised | D_random | D_human |\n| --- | --- | --- | --- | --- |\n";
+    for key in ["dtw_s", "dtw_a", "wd_s", "wd_a"] {
+        out += &format!(
+            "| {} | {} | {} | {} | {} |\n",
+            match key {
+                "dtw_s" => "DTW_s",
+                "dtw_a" => "DTW_a",
+                "wd_s" => "WD_s",
+                _ => "WD_a",
+            },
+            f(&r[key]["raw"]),
+            f(&r[key]["normalized"]),
+            f(&r["reference"]["random"][key]),
+            f(&r["reference"]["human"][key])
+        );
+    }
+    out
+}
+
+/// The policy file: `checkpoints/best/` when asked and present, else the latest.
+fn checkpoint(run_dir: &Path, choice: CheckpointChoice) -> anyhow::Result<(PathBuf, &'static str)> {
+    let best = run_dir.join("checkpoints/best/policy.safetensors");
+    let latest = run_dir.join("checkpoints/policy.safetensors");
+    if choice == CheckpointChoice::Best && best.is_file() {
+        return Ok((best, "best"));
+    }
+    anyhow::ensure!(
+        latest.is_file(),
+        "{} has no policy checkpoint (checkpoints/policy.safetensors): has it trained?",
+        run_dir.display()
+    );
+    if choice == CheckpointChoice::Best {
+        tracing::warn!(
+            "no best checkpoint (no evaluation round finished): evaluating the latest policy"
+        );
+    }
+    Ok((latest, "latest"))
+}
+
+/// The pretraining run's train and test episodes.
+fn splits(pretrained: &Path) -> anyhow::Result<(Vec<usize>, Vec<usize>)> {
+    let path = pretrained.join("summary.json");
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?,
+    )?;
+    let get = |key: &str| -> anyhow::Result<Vec<usize>> {
+        serde_json::from_value(summary[key].clone())
+            .with_context(|| format!("{} lacks {key}", path.display()))
+    };
+    Ok((get("train_episodes")?, get("test_episodes")?))
+}
+
+/// Runs `f(0..n)` over `threads` threads, results in index order.
+fn parallel<T: Send>(
+    n: usize,
+    threads: usize,
+    f: impl Fn(usize) -> anyhow::Result<T> + Sync,
+) -> anyhow::Result<Vec<T>> {
+    let mut slots: Vec<Option<anyhow::Result<T>>> = (0..n).map(|_| None).collect();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let results = std::sync::Mutex::new(&mut slots);
+    std::thread::scope(|scope| {
+        for _ in 0..threads.min(n.max(1)) {
+            scope.spawn(|| loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                if i >= n {
+                    break;
+                }
+                let r = f(i);
+                results.lock().expect("results")[i] = Some(r);
+            });
+        }
+    });
+    slots
+        .into_iter()
+        .map(|r| r.expect("every index ran"))
+        .collect()
+}
+
+fn flatten(rows: Vec<Vec<f64>>) -> Vec<f64> {
+    rows.into_iter().flatten().collect()
+}
+
+fn agent_episode(
+    cfg: &TrainConfig,
+    pretrained: &Path,
+    policy_path: &Path,
+    index: usize,
+) -> anyhow::Result<Episode> {
+    let task = cfg.run.task;
+    let (mut codebook, _) = MacroVqVae::load(&pretrained.join("checkpoints"), Device::Cpu)?;
+    codebook.shape.policy_over = cfg.train.policy_over;
+    let mut policy = PolicyNet::new(
+        task.obs_dim(),
+        codebook.shape.policy_codes(),
+        cfg.train.hidden_dim,
+        Device::Cpu,
+    );
+    policy
+        .vs
+        .load(policy_path)
+        .with_context(|| format!("loading {}", policy_path.display()))?;
+    let mut env = AdroitEnv::new(task, &assets::locate(cfg.data.assets.as_deref())?)?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    let r = rollout::rollout(
+        &mut env,
+        &codebook,
+        &policy,
+        evaluation_seed(cfg.run.seed, index as u64),
+        true,
+        &mut rng,
+    )?;
+    Ok(Episode {
+        episode_return: r.episode_return,
+        success_d4rl: r.success_d4rl,
+        success_final: r.success_final,
+        trajectory: Trajectory {
+            states: flatten(r.states),
+            actions: flatten(r.actions),
+        },
+    })
+}
+
+/// Uniformly random primitive actions from the evaluation episodes' start states.
+fn random_episode(cfg: &TrainConfig, index: usize) -> anyhow::Result<Episode> {
+    let task = cfg.run.task;
+    let mut env = AdroitEnv::new(task, &assets::locate(cfg.data.assets.as_deref())?)?;
+    env.reset(Some(evaluation_seed(cfg.run.seed, index as u64)));
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(derive_seed(&[
+        cfg.run.seed,
+        0x726e64,
+        index as u64,
+    ]));
+    let (mut states, mut actions, mut episode_return) = (Vec::new(), Vec::new(), 0.0);
+    loop {
+        let action: Vec<f64> = (0..task.act_dim())
+            .map(|_| rng.gen_range(-1.0..=1.0))
+            .collect();
+        states.extend_from_slice(env.observation());
+        actions.extend_from_slice(&action);
+        let step = env.step(&action)?;
+        episode_return += step.reward;
+        if step.end.is_some() {
+            break;
+        }
+    }
+    Ok(Episode {
+        trajectory: Trajectory { states, actions },
+        episode_return,
+        success_d4rl: env.success_d4rl(),
+        success_final: env.last_goal_achieved(),
+    })
+}
