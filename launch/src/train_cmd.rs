@@ -5,6 +5,7 @@ use std::path::Path;
 use std::process::ExitCode;
 
 use anyhow::Context;
+use himaq_common::codebook::CodebookMeta;
 use himaq_common::config::{self, Algorithm, PretrainConfig, TrainConfig};
 use himaq_common::{demos, run_dir};
 
@@ -19,6 +20,9 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
         cfg.runtime.actors = std::thread::available_parallelism()
             .map(|n| n.get())
             .unwrap_or(1);
+    }
+    if let Some(given) = cfg.train.pretrained.clone() {
+        adopt_codebook_shape(&mut cfg, &check_pretrained(&given)?)?;
     }
     let name = run_dir::default_name(
         cfg.run.task.name(),
@@ -43,7 +47,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
             crate::pretrain_cmd::pretrain_into(&pretrain)?
         }
     };
-    check_pretrained(&pretrained)?;
+    adopt_codebook_shape(&mut cfg, &check_pretrained(&pretrained)?)?;
     cfg.train.pretrained = Some(pretrained.canonicalize()?);
     if cfg.train.algo != Algorithm::Sac {
         // RLPD and IQL read the human demos again: fail now, not in the learner.
@@ -116,7 +120,33 @@ fn resume(args: &TrainArgs, dir: &Path) -> anyhow::Result<ExitCode> {
     Ok(code)
 }
 
-fn check_pretrained(dir: &Path) -> anyhow::Result<()> {
+/// The run's `codebook` section takes the pretrained codebooks' shape, so that
+/// config.toml, run names and reports say what was trained (a `--levels 2` run
+/// given MAQ's one-level codebooks is a MAQ run).
+fn adopt_codebook_shape(cfg: &mut TrainConfig, meta: &CodebookMeta) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        meta.task == cfg.run.task.name(),
+        "the pretrained codebooks are for {}, the run is on {}",
+        meta.task,
+        cfg.run.task
+    );
+    let c = &mut cfg.codebook;
+    if (c.levels, c.horizon, c.k, c.alpha) != (meta.levels, meta.horizon, meta.k, meta.alpha) {
+        tracing::info!(
+            "the pretrained codebooks have levels {}, H {}, K {}, alpha {}: the run uses them",
+            meta.levels,
+            meta.horizon,
+            meta.k,
+            meta.alpha
+        );
+    }
+    (c.levels, c.horizon, c.k, c.alpha) = (meta.levels, meta.horizon, meta.k, meta.alpha);
+    (c.latent_dim, c.hidden_dim, c.decoder_input) =
+        (meta.latent_dim, meta.hidden_dim, meta.decoder_input);
+    Ok(())
+}
+
+fn check_pretrained(dir: &Path) -> anyhow::Result<CodebookMeta> {
     let meta = dir
         .join("checkpoints")
         .join(himaq_common::codebook::META_FILE);
@@ -126,6 +156,8 @@ fn check_pretrained(dir: &Path) -> anyhow::Result<()> {
         dir.display(),
         meta.display()
     );
-    std::fs::read_to_string(&meta).with_context(|| format!("reading {}", meta.display()))?;
-    Ok(())
+    let text =
+        std::fs::read_to_string(&meta).with_context(|| format!("reading {}", meta.display()))?;
+    serde_json::from_str(&text)
+        .with_context(|| format!("{} is not a codebook description", meta.display()))
 }

@@ -193,3 +193,25 @@ fn same_seed_same_networks() {
     }
     assert!(!model(2, DecoderInput::Action, 10).level1.equal(&a.level1));
 }
+
+/// The paper's ablation: a policy over the K action codes decodes a_i directly,
+/// and human windows are relabelled with the a_i their z_j* maps to.
+#[test]
+fn policy_over_action_codes() {
+    let mut m = model(2, DecoderInput::Action, 7);
+    let (states, macros) = batch(8);
+    let subaction = m.policy_codes_for(&states, &macros);
+    let via_table = m.lookup_table().index_select(0, &subaction);
+    assert_eq!(m.shape.policy_codes(), 8);
+    m.shape.policy_over = crate::config::PolicyOver::Action;
+    assert_eq!(m.shape.policy_codes(), 4);
+    let action = m.policy_codes_for(&states, &macros);
+    assert!(action.equal(&via_table));
+    // Decoding action code i reads a_i, which is what subaction codes mapping to i read.
+    let z = Tensor::from_slice(&[0i64, 1, 2, 3, 4, 5, 6, 7]);
+    let table = m.lookup_table();
+    m.shape.policy_over = crate::config::PolicyOver::Subaction;
+    let through_z = m.latent_for_codes(&z);
+    m.shape.policy_over = crate::config::PolicyOver::Action;
+    assert!(through_z.equal(&m.latent_for_codes(&table)));
+}
