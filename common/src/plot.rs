@@ -106,17 +106,7 @@ impl LinePlot {
         let sy = |y: f64| TOP + (1.0 - (y - y0) / (y1 - y0)) * ph;
 
         let mut svg = String::new();
-        let _ = writeln!(
-            svg,
-            r#"<svg xmlns="http://www.w3.org/2000/svg" width="{W}" height="{H}" font-family="sans-serif" font-size="12">"#
-        );
-        let _ = writeln!(svg, r#"<rect width="100%" height="100%" fill="white"/>"#);
-        let _ = writeln!(
-            svg,
-            r#"<text x="{}" y="22" font-size="15" text-anchor="middle">{}</text>"#,
-            LEFT + pw / 2.0,
-            escape(&self.title)
-        );
+        open_svg(&mut svg, &self.title, pw);
         let _ = writeln!(
             svg,
             r##"<rect x="{LEFT}" y="{TOP}" width="{pw}" height="{ph}" fill="none" stroke="#444"/>"##
@@ -251,17 +241,7 @@ impl BarChart {
         let group_w = pw / groups;
         let bar_w = group_w * 0.8 / bars;
         let mut svg = String::new();
-        let _ = writeln!(
-            svg,
-            r#"<svg xmlns="http://www.w3.org/2000/svg" width="{W}" height="{H}" font-family="sans-serif" font-size="12">"#
-        );
-        let _ = writeln!(svg, r#"<rect width="100%" height="100%" fill="white"/>"#);
-        let _ = writeln!(
-            svg,
-            r#"<text x="{}" y="22" font-size="15" text-anchor="middle">{}</text>"#,
-            LEFT + pw / 2.0,
-            escape(&self.title)
-        );
+        open_svg(&mut svg, &self.title, pw);
         for i in 0..=5 {
             let fy = y0 + (y1 - y0) * i as f64 / 5.0;
             let _ = writeln!(
@@ -338,6 +318,21 @@ impl BarChart {
         svg.push_str("</svg>\n");
         svg
     }
+}
+
+/// The canvas, a white background and the title centred over the plot area.
+fn open_svg(svg: &mut String, title: &str, plot_width: f64) {
+    let _ = writeln!(
+        svg,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{W}" height="{H}" font-family="sans-serif" font-size="12">"#
+    );
+    let _ = writeln!(svg, r#"<rect width="100%" height="100%" fill="white"/>"#);
+    let _ = writeln!(
+        svg,
+        r#"<text x="{}" y="22" font-size="15" text-anchor="middle">{}</text>"#,
+        LEFT + plot_width / 2.0,
+        escape(title)
+    );
 }
 
 fn escape(text: &str) -> String {

@@ -99,6 +99,10 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         DtwChoice::Fast => DtwMode::Fast,
     };
     let (obs_dim, act_dim) = (task.obs_dim(), task.act_dim());
+    // One trajectory's four distances to the test split.
+    let to_test = |t: &Trajectory| -> anyhow::Result<Distances> {
+        Ok(likeness::distances(t, &test, obs_dim, act_dim, mode)?)
+    };
     let eval_dir = run_dir.join("eval");
     std::fs::create_dir_all(&eval_dir)?;
 
@@ -128,20 +132,8 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<ExitCode> {
                 train.len()
             );
             let random = parallel(args.random_episodes, threads, |i| random_episode(&cfg, i))?;
-            let random_d = parallel(random.len(), threads, |i| {
-                Ok(likeness::distances(
-                    &random[i].trajectory,
-                    &test,
-                    obs_dim,
-                    act_dim,
-                    mode,
-                )?)
-            })?;
-            let human_d = parallel(train.len(), threads, |i| {
-                Ok(likeness::distances(
-                    &train[i], &test, obs_dim, act_dim, mode,
-                )?)
-            })?;
+            let random_d = parallel(random.len(), threads, |i| to_test(&random[i].trajectory))?;
+            let human_d = parallel(train.len(), threads, |i| to_test(&train[i]))?;
             let r = References {
                 key,
                 random: Distances::mean(&random_d),
@@ -166,13 +158,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         agent_episode(&cfg, &pretrained, &policy_path, i)
     })?;
     let per_episode = parallel(episodes.len(), threads, |i| {
-        Ok(likeness::distances(
-            &episodes[i].trajectory,
-            &test,
-            obs_dim,
-            act_dim,
-            mode,
-        )?)
+        to_test(&episodes[i].trajectory)
     })?;
     let raw = Distances::mean(&per_episode);
     let normalized = raw.normalized(&references.random, &references.human);

@@ -51,6 +51,24 @@ fn random_data(n: usize, rng: &mut ChaCha8Rng) -> Replay {
     replay
 }
 
+/// `updates` gradient steps; the last one's figures.
+fn train(
+    algo: &mut dyn Algorithm,
+    online: &Replay,
+    human: &Replay,
+    updates: usize,
+    rng: &mut ChaCha8Rng,
+) -> super::UpdateStats {
+    let mut last = None;
+    for _ in 0..updates {
+        last = Some(
+            algo.update(&Data { online, human }, rng)
+                .expect("enough data to batch"),
+        );
+    }
+    last.expect("at least one update")
+}
+
 fn greedy(policy: &PolicyNet, state: &[f32; 2]) -> i64 {
     let obs = Tensor::from_slice(state).view([1, 2]);
     tch::no_grad(|| policy.logits(&obs))
@@ -75,24 +93,15 @@ fn sac_config() -> DiscreteSacConfig {
 
 #[test]
 fn discrete_sac_learns_the_bootstrapped_path() {
-    let _guard = crate::algos::tests::TORCH_SEED
-        .lock()
-        .unwrap_or_else(|e| e.into_inner());
+    let _guard = serial();
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let online = random_data(512, &mut rng);
     let empty = Replay::new(1, 2);
     let mut sac = DiscreteSac::new(&sac_config(), 0.0, 0.99, seeded_policy(), Device::Cpu);
-    let mut last = None;
-    for _ in 0..1500 {
-        last = sac.update(
-            &Data {
-                online: &online,
-                human: &empty,
-            },
-            &mut rng,
-        );
-    }
-    let stats: HashMap<_, _> = last.unwrap().0.into_iter().collect();
+    let stats: HashMap<_, _> = train(&mut sac, &online, &empty, 1500, &mut rng)
+        .0
+        .into_iter()
+        .collect();
     assert!(stats["critic_loss"] < 0.05, "{stats:?}");
     assert_eq!(greedy(sac.policy(), &B), 2, "B: the rewarding code");
     assert_eq!(
@@ -104,9 +113,7 @@ fn discrete_sac_learns_the_bootstrapped_path() {
 
 #[test]
 fn rlpd_batches_are_half_human() {
-    let _guard = crate::algos::tests::TORCH_SEED
-        .lock()
-        .unwrap_or_else(|e| e.into_inner());
+    let _guard = serial();
     let mut rng = ChaCha8Rng::seed_from_u64(2);
     // Online data is uninformative (all code 3, reward 0); the human half shows
     // the good path, and RLPD must learn from it.
@@ -137,30 +144,12 @@ fn rlpd_batches_are_half_human() {
         terminal: true,
     });
     let mut rlpd = DiscreteSac::new(&sac_config(), 0.5, 0.99, seeded_policy(), Device::Cpu);
-    for _ in 0..1500 {
-        rlpd.update(
-            &Data {
-                online: &online,
-                human: &human,
-            },
-            &mut rng,
-        )
-        .unwrap();
-    }
+    train(&mut rlpd, &online, &human, 1500, &mut rng);
     assert_eq!(greedy(rlpd.policy(), &B), 2);
     assert_eq!(greedy(rlpd.policy(), &A), 0);
     // The same online data without the human half gives no reason to prefer 0.
     let mut sac = DiscreteSac::new(&sac_config(), 0.0, 0.99, seeded_policy(), Device::Cpu);
-    for _ in 0..300 {
-        sac.update(
-            &Data {
-                online: &online,
-                human: &human,
-            },
-            &mut rng,
-        )
-        .unwrap();
-    }
+    train(&mut sac, &online, &human, 300, &mut rng);
     assert_eq!(
         greedy(sac.policy(), &A),
         3,
@@ -170,9 +159,7 @@ fn rlpd_batches_are_half_human() {
 
 #[test]
 fn reference_rlpd_options_run() {
-    let _guard = crate::algos::tests::TORCH_SEED
-        .lock()
-        .unwrap_or_else(|e| e.into_inner());
+    let _guard = serial();
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let online = random_data(256, &mut rng);
     let cfg = DiscreteSacConfig {
@@ -183,24 +170,13 @@ fn reference_rlpd_options_run() {
         ..sac_config()
     };
     let mut sac = DiscreteSac::new(&cfg, 0.5, 0.99, seeded_policy(), Device::Cpu);
-    for _ in 0..400 {
-        sac.update(
-            &Data {
-                online: &online,
-                human: &online,
-            },
-            &mut rng,
-        )
-        .unwrap();
-    }
+    train(&mut sac, &online, &online, 400, &mut rng);
     assert_eq!(greedy(sac.policy(), &B), 2);
 }
 
 #[test]
 fn iql_extracts_the_best_data_code() {
-    let _guard = crate::algos::tests::TORCH_SEED
-        .lock()
-        .unwrap_or_else(|e| e.into_inner());
+    let _guard = serial();
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     let human = random_data(512, &mut rng);
     let empty = Replay::new(1, 2);
@@ -214,25 +190,14 @@ fn iql_extracts_the_best_data_code() {
         ..Default::default()
     };
     let mut iql = Iql::new(&cfg, 0.99, seeded_policy(), Device::Cpu);
-    for _ in 0..2500 {
-        iql.update(
-            &Data {
-                online: &empty,
-                human: &human,
-            },
-            &mut rng,
-        )
-        .unwrap();
-    }
+    train(&mut iql, &empty, &human, 2500, &mut rng);
     assert_eq!(greedy(iql.policy(), &B), 2);
     assert_eq!(greedy(iql.policy(), &A), 0);
 }
 
 #[test]
 fn state_round_trips_and_training_continues_identically() {
-    let _guard = crate::algos::tests::TORCH_SEED
-        .lock()
-        .unwrap_or_else(|e| e.into_inner());
+    let _guard = serial();
     let run = |stop_at: Option<usize>| -> Vec<f32> {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let online = random_data(256, &mut rng);
@@ -270,4 +235,9 @@ fn state_round_trips_and_training_continues_identically() {
     assert_eq!(run(None), run(Some(17)));
 }
 
-pub(crate) static TORCH_SEED: std::sync::Mutex<()> = std::sync::Mutex::new(());
+/// libtorch's generator is global: tests that seed it run one at a time.
+static TORCH_SEED: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    TORCH_SEED.lock().unwrap_or_else(|e| e.into_inner())
+}
