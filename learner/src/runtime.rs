@@ -349,6 +349,13 @@ pub fn run(
     let mut return_sum = 0.0;
     let mut last_evaluation: Option<evaluation::EvaluationResult> = None;
     let mut starved = false;
+    // The largest |macro reward| seen bounds every true Q-value by r / (1 - gamma):
+    // estimates far above it mean the critics are diverging.
+    let mut largest_reward = human
+        .rewards
+        .iter()
+        .fold(0.0f64, |m, r| m.max(f64::from(r.abs())));
+    let mut warned_divergence = false;
     loop {
         // The last round drains what is waiting, writes the final metrics line
         // and checkpoints, so that a run always ends with both.
@@ -408,6 +415,7 @@ pub fn run(
             }
             if !t.flags.unstable {
                 online.push(&t);
+                largest_reward = largest_reward.max(t.reward.abs());
             }
         }
         if !published && st.counters.macro_decisions >= warmup {
@@ -527,6 +535,16 @@ pub fn run(
                 record["eval_episodes"] = e.episodes.into();
             }
             means.drain_into(&mut record);
+            let q_bound = largest_reward / (1.0 - cfg.train.gamma);
+            record["q_bound"] = q_bound.into();
+            if let Some(q) = record["q_mean"].as_f64() {
+                if q.abs() > 3.0 * q_bound && q_bound > 0.0 && !warned_divergence {
+                    tracing::warn!(
+                        "Q estimates ({q:.0}) exceed 3x the largest possible return ({q_bound:.0}): the critics are diverging; reference RLPD's LayerNorm critics (--set sac.critic_layer_norm=true) guard against this"
+                    );
+                    warned_divergence = true;
+                }
+            }
             metrics.write(&record)?;
             let rate = (c.macro_decisions - d0) as f64 / dt;
             let left = cfg.train.macro_decisions.saturating_sub(c.macro_decisions) as f64;
