@@ -450,7 +450,12 @@ pub fn run(
         while let Some(summary) = episodes.try_recv()? {
             if summary.evaluation != 0 {
                 st.counters.evaluation_episodes += 1;
-                if let Some(r) = round.as_mut() {
+                // Only episodes of this round's policy (a late one of an earlier
+                // round, or of `himaq control evaluate`, is counted but not scored).
+                if let Some(r) = round
+                    .as_mut()
+                    .filter(|r| summary.policy_version >= r.policy_version)
+                {
                     r.add(summary);
                 }
                 continue;
@@ -459,13 +464,37 @@ pub fn run(
             return_sum += summary.episode_return;
             window.add(&summary);
         }
-        // Evaluation rounds: fresh weights, then each actor's share of episodes.
-        if cfg.train.eval_episodes > 0
+        // A round ends when every episode came back, or, short of some (an actor
+        // restarted mid-round), when the next one is due.
+        let evaluation_due = cfg.train.eval_episodes > 0
             && published
             && !finishing
-            && round.is_none()
-            && st.counters.macro_decisions >= st.next_evaluation_at
+            && st.counters.macro_decisions >= st.next_evaluation_at;
+        if round
+            .as_ref()
+            .is_some_and(|r| r.complete() || evaluation_due)
         {
+            let done = round.take().expect("a round in progress");
+            if !done.complete() {
+                tracing::warn!(
+                    "an evaluation round ended short of its episodes (an actor restarted?)"
+                );
+            }
+            if let Some(result) = done.result() {
+                tracing::info!(
+                    "evaluation at {} decisions: success {:.2} (D4RL), {:.2} (final step), return {:.1} over {} episodes",
+                    result.macro_decisions, result.success_d4rl, result.success_final, result.mean_return, result.episodes
+                );
+                if st.best.as_ref().is_none_or(|best| result.beats(best)) {
+                    checkpoint::save_best(&checkpoints, algo.policy(), &done.params, &result)?;
+                    st.best = Some(result.clone());
+                }
+                st.evaluations.push(result.clone());
+                last_evaluation = Some(result);
+            }
+        }
+        // Evaluation rounds: fresh weights, then each actor's share of episodes.
+        if evaluation_due {
             publish(&mut st, algo)?;
             let params = algo.policy().flat_params();
             let shares = evaluation::shares(cfg.train.eval_episodes, cfg.runtime.actors);
@@ -486,21 +515,6 @@ pub fn run(
             ));
             while st.next_evaluation_at <= st.counters.macro_decisions {
                 st.next_evaluation_at += cfg.train.eval_every_decisions;
-            }
-        }
-        if round.as_ref().is_some_and(Round::complete) {
-            let done = round.take().expect("a complete round");
-            if let Some(result) = done.result() {
-                tracing::info!(
-                    "evaluation at {} decisions: success {:.2} (D4RL), {:.2} (final step), return {:.1} over {} episodes",
-                    result.macro_decisions, result.success_d4rl, result.success_final, result.mean_return, result.episodes
-                );
-                if st.best.as_ref().is_none_or(|best| result.beats(best)) {
-                    checkpoint::save_best(&checkpoints, algo.policy(), &done.params, &result)?;
-                    st.best = Some(result.clone());
-                }
-                st.evaluations.push(result.clone());
-                last_evaluation = Some(result);
             }
         }
         if finishing || last_log.elapsed() >= interval {
