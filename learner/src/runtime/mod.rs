@@ -13,7 +13,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use himaq_common::config::{Algorithm as AlgorithmName, TrainConfig};
-use himaq_common::messages::{Control, EpisodeSummary, Transition};
+use himaq_common::messages::Control;
 use himaq_common::run_dir::{self, MetricsLog};
 use himaq_common::transport::{self, RunShape, TransportError};
 use rand::SeedableRng;
@@ -23,6 +23,12 @@ use crate::algos::{Algorithm, Data};
 use crate::checkpoint::{self, CheckpointError, LoopState, RngState};
 use crate::evaluation::{self, Round};
 use crate::replay::Replay;
+
+mod stats;
+mod stream;
+
+use stats::{check_finite, format_duration, short, EpisodeWindow, StatMeans};
+use stream::{check_order, ActorStream};
 
 /// Why the learner loop stopped with an error.
 #[derive(Debug, thiserror::Error)]
@@ -48,15 +54,6 @@ pub enum LearnerError {
     NoData(String),
 }
 
-/// Where each actor's stream stands, to check order and spot dropped episodes.
-#[derive(Debug, Default)]
-struct ActorStream {
-    episode_id: u64,
-    next_step: u32,
-    open: bool,
-    received: u64,
-}
-
 /// Counters the learner reports (metrics lines and the final report).
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct LearnerCounters {
@@ -73,112 +70,6 @@ pub struct LearnerCounters {
     pub transitions_per_actor: std::collections::BTreeMap<u32, u64>,
     /// The newest policy version each actor acted with: shows weights arriving.
     pub policy_version_per_actor: std::collections::BTreeMap<u32, u64>,
-}
-
-/// Running means of the figures updates report, between two metrics lines.
-#[derive(Default)]
-struct StatMeans(Vec<(&'static str, f64, u64)>);
-
-impl StatMeans {
-    fn add(&mut self, stats: &crate::algos::UpdateStats) {
-        for &(name, value) in &stats.0 {
-            match self.0.iter_mut().find(|(n, _, _)| *n == name) {
-                Some(entry) => {
-                    entry.1 += value;
-                    entry.2 += 1;
-                }
-                None => self.0.push((name, value, 1)),
-            }
-        }
-    }
-
-    fn drain_into(&mut self, record: &mut serde_json::Value) {
-        for (name, sum, n) in self.0.drain(..) {
-            record[name] = (sum / n as f64).into();
-        }
-    }
-}
-
-fn check_finite(
-    stats: &crate::algos::UpdateStats,
-    what: &'static str,
-    update: u64,
-) -> Result<(), LearnerError> {
-    match stats.0.iter().find(|(_, v)| !v.is_finite()) {
-        Some(&(name, value)) => Err(LearnerError::Diverged {
-            what,
-            name,
-            value,
-            update,
-        }),
-        None => Ok(()),
-    }
-}
-
-/// Training episodes between two metrics lines.
-#[derive(Default)]
-struct EpisodeWindow {
-    returns: Vec<f64>,
-    successes: u64,
-    finals: u64,
-}
-
-impl EpisodeWindow {
-    fn add(&mut self, s: &EpisodeSummary) {
-        self.returns.push(s.episode_return);
-        self.successes += u64::from(s.success_d4rl);
-        self.finals += u64::from(s.success_final);
-    }
-
-    fn mean(&self, total: f64) -> serde_json::Value {
-        if self.returns.is_empty() {
-            serde_json::Value::Null
-        } else {
-            (total / self.returns.len() as f64).into()
-        }
-    }
-}
-
-fn check_order(
-    streams: &mut HashMap<u32, ActorStream>,
-    counters: &mut LearnerCounters,
-    t: &Transition,
-) {
-    let stream = streams.entry(t.actor_id).or_default();
-    stream.received += 1;
-    if stream.open && t.episode_id == stream.episode_id {
-        if t.step != stream.next_step {
-            counters.order_violations += 1;
-            tracing::warn!(
-                actor = t.actor_id,
-                "transition {} of episode {} arrived, expected {}",
-                t.step,
-                t.episode_id,
-                stream.next_step
-            );
-        }
-    } else {
-        if stream.open {
-            counters.dropped_episodes += 1;
-            tracing::info!(
-                actor = t.actor_id,
-                "episode {} left unfinished: dropped",
-                stream.episode_id
-            );
-        }
-        if t.step != 0 {
-            counters.order_violations += 1;
-            tracing::warn!(
-                actor = t.actor_id,
-                "episode {} began at step {}",
-                t.episode_id,
-                t.step
-            );
-        }
-        stream.episode_id = t.episode_id;
-    }
-    stream.next_step = t.step + 1;
-    stream.open = !t.flags.episode_ended();
 }
 
 /// How far the updates may lag the UTD ratio before the learner stops taking
@@ -594,61 +485,4 @@ pub fn run(
     }
     save(&mut st, algo, &online, &rng)?;
     Ok(st.counters)
-}
-
-fn short(v: &serde_json::Value) -> String {
-    v.as_f64().map_or_else(|| "-".into(), |x| format!("{x:.2}"))
-}
-
-fn format_duration(seconds: f64) -> String {
-    let s = seconds.round() as u64;
-    format!("{}:{:02}:{:02}", s / 3600, s / 60 % 60, s % 60)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use himaq_common::messages::TransitionFlags;
-
-    fn t(actor_id: u32, episode_id: u64, step: u32, ended: bool) -> Transition {
-        Transition {
-            actor_id,
-            episode_id,
-            step,
-            code: 0,
-            policy_version: 0,
-            reward: 0.0,
-            flags: TransitionFlags {
-                time_limit: ended,
-                ..Default::default()
-            },
-            executed: 1,
-            horizon: 1,
-            state: vec![0.0],
-            next_state: vec![0.0],
-            actions: vec![0.0],
-        }
-    }
-
-    #[test]
-    fn order_checks_and_dropped_episodes() {
-        let (mut streams, mut c) = (HashMap::new(), LearnerCounters::default());
-        for tr in [
-            t(0, 1, 0, false),
-            t(1, 9, 0, false),
-            t(0, 1, 1, true),
-            t(0, 2, 0, false),
-            t(1, 9, 1, false),
-        ] {
-            check_order(&mut streams, &mut c, &tr);
-        }
-        assert_eq!((c.order_violations, c.dropped_episodes), (0, 0));
-        // Actor 1 restarted: a new episode while 9 was open drops 9.
-        check_order(&mut streams, &mut c, &t(1, 100, 0, false));
-        assert_eq!(c.dropped_episodes, 1);
-        // A gap inside an episode, and an episode that does not start at 0.
-        check_order(&mut streams, &mut c, &t(0, 2, 2, false));
-        check_order(&mut streams, &mut c, &t(1, 101, 3, false));
-        assert_eq!(c.order_violations, 2);
-    }
 }
