@@ -73,15 +73,10 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         .clone()
         .context("config.toml has no train.pretrained")?;
     let (policy_path, which) = checkpoint(run_dir, args.checkpoint)?;
-    let (train_eps, test_eps) = splits(&pretrained)?;
     let source = demos::locate(task, args.demos.as_deref().or(cfg.data.demos.as_deref()))?;
     let loaded = demos::load(&source, task)?;
-    anyhow::ensure!(
-        train_eps.iter().chain(&test_eps).all(|&e| e < loaded.len()),
-        "{} holds {} demos, fewer than the pretraining run's split names",
-        source.path.display(),
-        loaded.len()
-    );
+    let (train_eps, test_eps) = himaq_learner::pretrain::read_split(&pretrained, loaded.len())
+        .with_context(|| format!("the demos in {}", source.path.display()))?;
     let as_trajectory = |d: &Demonstration| Trajectory {
         states: d.observations.data.clone(),
         actions: d.actions.data.clone(),
@@ -249,19 +244,6 @@ fn checkpoint(run_dir: &Path, choice: CheckpointChoice) -> anyhow::Result<(PathB
         );
     }
     Ok((latest, "latest"))
-}
-
-/// The pretraining run's train and test episodes.
-fn splits(pretrained: &Path) -> anyhow::Result<(Vec<usize>, Vec<usize>)> {
-    let path = pretrained.join("summary.json");
-    let summary: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?,
-    )?;
-    let get = |key: &str| -> anyhow::Result<Vec<usize>> {
-        serde_json::from_value(summary[key].clone())
-            .with_context(|| format!("{} lacks {key}", path.display()))
-    };
-    Ok((get("train_episodes")?, get("test_episodes")?))
 }
 
 /// Runs `f(0..n)` over `threads` threads, results in index order.

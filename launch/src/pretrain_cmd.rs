@@ -81,7 +81,7 @@ pub fn pretrain_into(cfg: &PretrainConfig) -> anyhow::Result<PathBuf> {
         "final": trained.last,
     });
     run_dir::write_atomically(
-        &dir.join("summary.json"),
+        &dir.join(himaq_learner::pretrain::SUMMARY_FILE),
         serde_json::to_string_pretty(&summary)?,
     )?;
     let last = &trained.last;

@@ -13,7 +13,7 @@ use himaq_common::transport::RunShape;
 use himaq_common::{config, demos, logging};
 use himaq_learner::algos::{self, discrete_sac::DiscreteSac, iql::Iql};
 use himaq_learner::replay::Replay;
-use himaq_learner::{human_data, runtime};
+use himaq_learner::{human_data, pretrain, runtime};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -119,23 +119,10 @@ fn human_transitions(
     pretrained: &std::path::Path,
     codebook: &MacroVqVae,
 ) -> anyhow::Result<Replay> {
-    let summary_path = pretrained.join("summary.json");
-    let summary: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(&summary_path)
-            .with_context(|| format!("reading {}", summary_path.display()))?,
-    )?;
-    let train: Vec<usize> = serde_json::from_value(summary["train_episodes"].clone())
-        .with_context(|| format!("{} lacks train_episodes", summary_path.display()))?;
     let source = demos::locate(cfg.run.task, cfg.data.demos.as_deref())?;
     let loaded = demos::load(&source, cfg.run.task)?;
-    if let Some(&bad) = train.iter().find(|&&e| e >= loaded.len()) {
-        anyhow::bail!(
-            "{} names train episode {bad}, but {} holds {} demos: not the demos the codebooks were trained on",
-            summary_path.display(),
-            source.path.display(),
-            loaded.len()
-        );
-    }
+    let (train, _) = pretrain::read_split(pretrained, loaded.len())
+        .with_context(|| format!("the demos in {}", source.path.display()))?;
     let human = human_data::relabel(codebook, &loaded, &train)?;
     tracing::info!(
         "{} human macro transitions relabelled from {} train demos of {}",

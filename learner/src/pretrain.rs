@@ -65,6 +65,66 @@ pub struct Pretrained {
     pub test_episodes: Vec<usize>,
 }
 
+/// The file a pretraining run records its split in (`train_episodes`,
+/// `test_episodes`, with the demos and the final epoch's figures).
+pub const SUMMARY_FILE: &str = "summary.json";
+
+#[derive(Debug, thiserror::Error)]
+pub enum SplitReadError {
+    #[error("reading {path}: {source}")]
+    Read {
+        path: std::path::PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path} has no valid {key}: {message}")]
+    Field {
+        path: std::path::PathBuf,
+        key: &'static str,
+        message: String,
+    },
+    #[error("{path} names demo {episode}, but the demos hold {demos}: not the demos the codebooks were trained on")]
+    Mismatch {
+        path: std::path::PathBuf,
+        episode: usize,
+        demos: usize,
+    },
+}
+
+/// The train and test episodes of a pretraining run, checked against the
+/// number of demos they index.
+pub fn read_split(
+    pretrained: &Path,
+    demos: usize,
+) -> Result<(Vec<usize>, Vec<usize>), SplitReadError> {
+    let path = pretrained.join(SUMMARY_FILE);
+    let text = std::fs::read_to_string(&path).map_err(|source| SplitReadError::Read {
+        path: path.clone(),
+        source,
+    })?;
+    let summary: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| SplitReadError::Field {
+            path: path.clone(),
+            key: "JSON",
+            message: e.to_string(),
+        })?;
+    let get = |key: &'static str| -> Result<Vec<usize>, SplitReadError> {
+        serde_json::from_value(summary[key].clone()).map_err(|e| SplitReadError::Field {
+            path: path.clone(),
+            key,
+            message: e.to_string(),
+        })
+    };
+    let (train, test) = (get("train_episodes")?, get("test_episodes")?);
+    if let Some(&episode) = train.iter().chain(&test).find(|&&e| e >= demos) {
+        return Err(SplitReadError::Mismatch {
+            path,
+            episode,
+            demos,
+        });
+    }
+    Ok((train, test))
+}
+
 /// Windows as tensors: states (N x obs) and macro actions (N x H*act).
 pub struct Split {
     pub states: Tensor,
