@@ -84,22 +84,8 @@ fn resume(args: &TrainArgs, dir: &Path) -> anyhow::Result<ExitCode> {
         overrides.push(format!("train.macro_decisions={steps}"));
     }
     let cfg: TrainConfig = config::resolve(Some(&file), &overrides)?;
-    let state_file = dir.join("checkpoints/resume/state.json");
-    let state_file = if state_file.is_file() {
-        state_file
-    } else {
-        dir.join("checkpoints/resume.old/state.json")
-    };
-    let state: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&state_file).with_context(|| {
-            format!(
-                "{} has no checkpoint to resume from ({} is missing)",
-                dir.display(),
-                state_file.display()
-            )
-        })?)
-        .with_context(|| format!("reading {}", state_file.display()))?;
-    let done = state["counters"]["macro_decisions"].as_u64().unwrap_or(0);
+    let state = himaq_learner::checkpoint::load_state(&dir.join("checkpoints"))?;
+    let done = state.counters.macro_decisions;
     anyhow::ensure!(
         done < cfg.train.macro_decisions,
         "{} already made {done} of its {} macro decisions: raise the budget with --steps",
@@ -109,7 +95,7 @@ fn resume(args: &TrainArgs, dir: &Path) -> anyhow::Result<ExitCode> {
     if !overrides.is_empty() {
         std::fs::write(&file, config::to_toml(&cfg))?;
     }
-    let generation = state["next_generation"].as_u64().unwrap_or(0);
+    let generation = state.next_generation;
     tracing::info!(
         "resuming {} at {done} of {} macro decisions",
         dir.display(),

@@ -144,13 +144,30 @@ pub struct Saved {
     pub state: LoopState,
 }
 
-/// Reads the resume folder (or, after a crash between the two renames, the old one).
-pub fn load(checkpoints: &Path) -> Result<Saved, CheckpointError> {
-    let dir = [RESUME_DIR.to_string(), format!("{RESUME_DIR}.old")]
+/// The resume folder to read: `resume/`, or after a crash between the two
+/// renames, `resume.old/`.
+fn resume_dir(checkpoints: &Path) -> Result<PathBuf, CheckpointError> {
+    [RESUME_DIR.to_string(), format!("{RESUME_DIR}.old")]
         .into_iter()
         .map(|name| checkpoints.join(name))
         .find(|d| d.join("state.json").is_file())
-        .ok_or_else(|| CheckpointError::Missing(checkpoints.to_path_buf()))?;
+        .ok_or_else(|| CheckpointError::Missing(checkpoints.to_path_buf()))
+}
+
+fn read_state(dir: &Path) -> Result<LoopState, CheckpointError> {
+    let path = dir.join("state.json");
+    let text = std::fs::read_to_string(&path).map_err(io(&path))?;
+    serde_json::from_str(&text).map_err(|source| CheckpointError::State { path, source })
+}
+
+/// Only the loop's state (counters, generations), without the tensors.
+pub fn load_state(checkpoints: &Path) -> Result<LoopState, CheckpointError> {
+    read_state(&resume_dir(checkpoints)?)
+}
+
+/// Reads what [`save`] wrote.
+pub fn load(checkpoints: &Path) -> Result<Saved, CheckpointError> {
+    let dir = resume_dir(checkpoints)?;
     let read = |name: &str| -> Result<HashMap<String, Tensor>, CheckpointError> {
         let path = dir.join(name);
         Ok(Tensor::read_safetensors(&path)
@@ -158,16 +175,10 @@ pub fn load(checkpoints: &Path) -> Result<Saved, CheckpointError> {
             .into_iter()
             .collect())
     };
-    let state_path = dir.join("state.json");
-    let text = std::fs::read_to_string(&state_path).map_err(io(&state_path))?;
-    let state = serde_json::from_str(&text).map_err(|source| CheckpointError::State {
-        path: state_path.clone(),
-        source,
-    })?;
     Ok(Saved {
         learner: read("learner.safetensors")?,
         replay: read("replay.safetensors")?,
-        state,
+        state: read_state(&dir)?,
     })
 }
 
