@@ -237,7 +237,6 @@ pub fn run(
     );
     let (mut lag_sum, mut lag_n) = (0u64, 0u64);
     let mut last_log = Instant::now();
-    let mut return_sum = 0.0;
     let mut last_evaluation: Option<evaluation::EvaluationResult> = None;
     let mut starved = false;
     // The largest |macro reward| seen bounds every true Q-value by r / (1 - gamma):
@@ -352,7 +351,6 @@ pub fn run(
                 continue;
             }
             st.counters.episodes += 1;
-            return_sum += summary.episode_return;
             window.add(&summary);
         }
         // A round ends when every episode came back, or, short of some (an actor
@@ -413,15 +411,14 @@ pub fn run(
             let dt = last_log.elapsed().as_secs_f64().max(0.5);
             let (d0, e0, u0) = last_counts;
             let c = &st.counters;
+            let [mean_return, success_d4rl, success_final] = window.means();
             let mut record = serde_json::json!({
                 "phase": if published { "online" } else { "warmup" },
                 "step": c.macro_decisions, "macro_decisions": c.macro_decisions,
                 "env_steps": c.env_steps, "episodes": c.episodes, "updates": c.updates,
                 "offline_updates": st.offline_updates_done,
                 "evaluation_episodes": c.evaluation_episodes,
-                "return": window.mean(return_sum),
-                "success_d4rl": window.mean(window.successes as f64),
-                "success_final": window.mean(window.finals as f64),
+                "return": mean_return, "success_d4rl": success_d4rl, "success_final": success_final,
                 "updates_per_s": (c.updates - u0) as f64 / dt,
                 "env_steps_per_s": (c.env_steps - e0) as f64 / dt,
                 "macro_decisions_per_s": (c.macro_decisions - d0) as f64 / dt,
@@ -469,7 +466,7 @@ pub fn run(
             );
             last_counts = (c.macro_decisions, c.env_steps, c.updates);
             last_log = Instant::now();
-            (lag_sum, lag_n, return_sum) = (0, 0, 0.0);
+            (lag_sum, lag_n) = (0, 0);
             window = EpisodeWindow::default();
         }
         if finishing {

@@ -48,24 +48,34 @@ pub(super) fn check_finite(
 /// Training episodes between two metrics lines.
 #[derive(Default)]
 pub(super) struct EpisodeWindow {
-    pub(super) returns: Vec<f64>,
-    pub(super) successes: u64,
-    pub(super) finals: u64,
+    episodes: u64,
+    return_sum: f64,
+    successes: u64,
+    finals: u64,
 }
 
 impl EpisodeWindow {
     pub(super) fn add(&mut self, s: &EpisodeSummary) {
-        self.returns.push(s.episode_return);
+        self.episodes += 1;
+        self.return_sum += s.episode_return;
         self.successes += u64::from(s.success_d4rl);
         self.finals += u64::from(s.success_final);
     }
 
-    pub(super) fn mean(&self, total: f64) -> serde_json::Value {
-        if self.returns.is_empty() {
-            serde_json::Value::Null
-        } else {
-            (total / self.returns.len() as f64).into()
-        }
+    /// Mean return, success (D4RL rule) and success (final step); null without episodes.
+    pub(super) fn means(&self) -> [serde_json::Value; 3] {
+        let mean = |total: f64| {
+            if self.episodes == 0 {
+                serde_json::Value::Null
+            } else {
+                (total / self.episodes as f64).into()
+            }
+        };
+        [
+            mean(self.return_sum),
+            mean(self.successes as f64),
+            mean(self.finals as f64),
+        ]
     }
 }
 
