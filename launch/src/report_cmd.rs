@@ -126,15 +126,12 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<ExitCode> {
         let extra = |f: &dyn Fn(&Value) -> f64| {
             mean_std(&members.iter().map(|r| f(&r.eval)).collect::<Vec<_>>()).0
         };
-        md += &format!("| {agent} | {task} | {} |", members.len());
-        for (m, s) in &stats {
-            md += &format!(" {m:.2} ± {s:.2} |");
-        }
-        md += "\n";
-        csv += &format!("{agent},{task},{}", members.len());
-        for (m, s) in &stats {
-            csv += &format!(",{m},{s}");
-        }
+        md += &format!(
+            "| {agent} | {task} | {} |{}\n",
+            members.len(),
+            md_cells(&stats, false)
+        );
+        csv += &format!("{agent},{task},{}{}", members.len(), csv_cells(&stats));
         csv += &format!(
             ",{},{},{},{},{},{}\n",
             extra(&|e| e["success_final"].as_f64().unwrap_or(f64::NAN)),
@@ -158,16 +155,12 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<ExitCode> {
                 )
             })
             .collect();
-        md += &format!("| **{agent}** | **Average** ({} tasks) | |", tasks.len());
-        for (m, s) in &avg {
-            md += &format!(" **{m:.2}** ± {s:.2} |");
-        }
-        md += "\n";
-        csv += &format!("{agent},Average,{}", tasks.len());
-        for (m, s) in &avg {
-            csv += &format!(",{m},{s}");
-        }
-        csv += ",,,,,,\n";
+        md += &format!(
+            "| **{agent}** | **Average** ({} tasks) | |{}\n",
+            tasks.len(),
+            md_cells(&avg, true)
+        );
+        csv += &format!("{agent},Average,{}{},,,,,,\n", tasks.len(), csv_cells(&avg));
         averages.push((agent.clone(), avg));
     }
     md += "\nRaw distances, success by the final-step rule and the D4RL score per run:\n\n| run | agent | task | seed | DTW_s | DTW_a | WD_s | WD_a | success (final) | D4RL score |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n";
@@ -223,6 +216,20 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<ExitCode> {
     print!("{md}");
     eprintln!("report written to {}", out.display());
     Ok(ExitCode::SUCCESS)
+}
+
+/// `mean ± std` table cells (means in bold for the Average rows).
+fn md_cells(stats: &[(f64, f64)], bold: bool) -> String {
+    let b = if bold { "**" } else { "" };
+    stats
+        .iter()
+        .map(|(m, s)| format!(" {b}{m:.2}{b} ± {s:.2} |"))
+        .collect()
+}
+
+/// `,mean,std` CSV cells.
+fn csv_cells(stats: &[(f64, f64)]) -> String {
+    stats.iter().map(|(m, s)| format!(",{m},{s}")).collect()
 }
 
 /// Mean and mean +- std of `key` over the runs, on a common grid of macro
