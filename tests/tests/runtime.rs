@@ -81,10 +81,19 @@ fn last_metrics(run: &Path) -> Option<Value> {
     serde_json::from_str(text.lines().last()?).ok()
 }
 
-fn wait_until(what: &str, timeout: Duration, mut done: impl FnMut() -> bool) {
+/// Polls `done` until it holds; on timeout fails with the run's log and last
+/// metrics line, so a failure on CI says what the run was doing.
+fn wait_until(what: &str, timeout: Duration, log: &Path, mut done: impl FnMut() -> bool) {
     let start = Instant::now();
     while !done() {
-        assert!(start.elapsed() < timeout, "timed out waiting for {what}");
+        if start.elapsed() >= timeout {
+            let run = log.with_extension("");
+            panic!(
+                "timed out waiting for {what}\nlast metrics: {:?}\nlog:\n{}",
+                last_metrics(&run),
+                read(log)
+            );
+        }
         if start.elapsed().as_secs().is_multiple_of(10) && start.elapsed().subsec_millis() < 100 {
             eprintln!("still waiting for {what} ({:?})", start.elapsed());
         }
@@ -115,6 +124,22 @@ fn pids_of(pattern: &str) -> Vec<i32> {
         .lines()
         .filter_map(|l| l.trim().parse().ok())
         .collect()
+}
+
+/// `kill -9` of actor 0 of `run`, then waits for the launcher to start its
+/// `generation`.
+fn kill_actor_0(run: &Path, log: &Path, generation: u64) {
+    let victim = pids_of(&format!(
+        "himaq-actor --run-dir {}.*--actor-id 0",
+        run.display()
+    ));
+    assert_eq!(victim.len(), 1, "{victim:?}");
+    // SAFETY: a pid of our own child's child.
+    unsafe { libc::kill(victim[0], libc::SIGKILL) };
+    let started = format!("generation={generation}");
+    wait_until("the restart", Duration::from_secs(60), log, || {
+        read(log).contains(&started)
+    });
 }
 
 fn read(path: &Path) -> String {
@@ -187,7 +212,7 @@ fn runtime_scenarios() {
     let run2 = tmp.path().join("run2");
     let log2 = tmp.path().join("run2.log");
     let mut child = train(&pretrained, &run2, 1_000_000, &log2);
-    wait_until("the first metrics", Duration::from_secs(120), || {
+    wait_until("the first metrics", Duration::from_secs(120), &log2, || {
         last_metrics(&run2).is_some_and(|m| m["macro_decisions"].as_u64() > Some(60))
     });
     // Control: pause holds the actors, resume lets them go on, evaluate runs
@@ -214,31 +239,45 @@ fn runtime_scenarios() {
     );
     control(&["resume"]);
     control(&["evaluate", "--episodes", "1"]);
-    wait_until("the evaluation episodes", Duration::from_secs(120), || {
-        last_metrics(&run2).is_some_and(|m| {
-            m["evaluation_episodes"].as_u64() >= Some(2)
-                && m["macro_decisions"].as_u64().unwrap() > paused_at
-        })
-    });
-    let victim = pids_of(&format!(
-        "himaq-actor --run-dir {}.*--actor-id 0",
-        run2.display()
-    ));
-    assert_eq!(victim.len(), 1, "{victim:?}");
-    // SAFETY: a pid of our own child's child.
-    unsafe { libc::kill(victim[0], libc::SIGKILL) };
-    wait_until("the restart", Duration::from_secs(60), || {
-        read(&log2).contains("generation=1")
-    });
-    let after_restart = last_metrics(&run2).unwrap()["macro_decisions"]
-        .as_u64()
-        .unwrap();
-    wait_until("training to go on", Duration::from_secs(120), || {
-        last_metrics(&run2).is_some_and(|m| {
-            m["macro_decisions"].as_u64().unwrap() > after_restart + 60
-                && m["dropped_episodes"].as_u64() >= Some(1)
-        })
-    });
+    wait_until(
+        "the evaluation episodes",
+        Duration::from_secs(120),
+        &log2,
+        || {
+            last_metrics(&run2).is_some_and(|m| {
+                m["evaluation_episodes"].as_u64() >= Some(2)
+                    && m["macro_decisions"].as_u64().unwrap() > paused_at
+            })
+        },
+    );
+    // A kill that lands between two episodes leaves none unfinished, so then the
+    // actor is killed again (each kill is one more restart to survive).
+    for generation in 1.. {
+        let before = last_metrics(&run2).unwrap();
+        kill_actor_0(&run2, &log2, generation);
+        // Going on: both the other actor and the restarted one send transitions
+        // (the restarted one's first shows the learner its predecessor's end).
+        // Up to a subscriber buffer of the killed one's (the learner's buffer of
+        // 128, `himaq_common::transport::TRANSITION_BUFFER`) may still be
+        // counted after the kill.
+        let sent_by_0 = |m: &Value| m["transitions_per_actor"]["0"].as_u64().unwrap_or(0);
+        let backlog = 128;
+        wait_until("training to go on", Duration::from_secs(120), &log2, || {
+            last_metrics(&run2).is_some_and(|m| {
+                m["macro_decisions"].as_u64() > before["macro_decisions"].as_u64().map(|d| d + 60)
+                    && sent_by_0(&m) > sent_by_0(&before) + backlog + 20
+            })
+        });
+        if last_metrics(&run2).unwrap()["dropped_episodes"].as_u64() >= Some(1) {
+            break;
+        }
+        eprintln!("kill {generation} fell between two episodes: killing again");
+        assert!(
+            generation < 3,
+            "no unfinished episode dropped after {generation} kills\n{}",
+            read(&log2)
+        );
+    }
     // SAFETY: our child.
     unsafe { libc::kill(child.0.id() as i32, libc::SIGINT) };
     let status = wait_exit(&mut child.0, Duration::from_secs(90));
@@ -258,7 +297,7 @@ fn runtime_scenarios() {
     let run3 = tmp.path().join("run3");
     let log3 = tmp.path().join("run3.log");
     let mut child = train(&pretrained, &run3, 1_000_000, &log3);
-    wait_until("run 3 to train", Duration::from_secs(120), || {
+    wait_until("run 3 to train", Duration::from_secs(120), &log3, || {
         last_metrics(&run3).is_some_and(|m| m["macro_decisions"].as_u64() > Some(30))
     });
     for pid in pids_of(&format!("--run-dir {}", run3.display())) {
@@ -267,9 +306,12 @@ fn runtime_scenarios() {
     }
     let _ = child.0.kill();
     let _ = child.0.wait();
-    wait_until("the killed run to be gone", Duration::from_secs(10), || {
-        pids_of(&format!("--run-dir {}", run3.display())).is_empty()
-    });
+    wait_until(
+        "the killed run to be gone",
+        Duration::from_secs(10),
+        &log3,
+        || pids_of(&format!("--run-dir {}", run3.display())).is_empty(),
+    );
     let run4 = tmp.path().join("run4");
     let log4 = tmp.path().join("run4.log");
     let mut child = train(&pretrained, &run4, 200, &log4);
