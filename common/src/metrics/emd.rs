@@ -3,14 +3,17 @@
 //! transportation problem.
 //!
 //! Masses are scaled to integers (each of the n first points supplies m/g units,
-//! each of the m second points demands n/g, g = gcd(n, m)), so flows are exact and
-//! the only rounding is in the costs. The basis is a spanning tree of the n + m
-//! points; each pivot brings in the cell with the most negative reduced cost in a
-//! block of 4 sqrt(n m) cells (block search, as LEMON and POT do with sqrt(n m)) and sends
-//! flow around the cycle it closes. The first basis is a greedy least-cost plan
-//! over each point's nearest candidates, completed by the north-west corner rule
-//! along the principal direction (on 200 x 810 points it saves about 10% of the
-//! pivots that a north-west corner start needs).
+//! each of the m second points demands n/g, g = gcd(n, m)) and perturbed as Orden
+//! does (one more unit in n + 1 per first point), so flows are exact, no basis is
+//! degenerate and every pivot lowers the cost; the only rounding is in the costs.
+//! The basis is a spanning tree of the n + m points; each pivot brings in the cell
+//! with the most negative reduced cost in a block of cells (block search, as
+//! LEMON and POT do) and sends flow around the cycle it closes, then re-hangs the
+//! cut subtree, shifting its potentials rather than re-deriving them from costs.
+//! The first basis is a greedy least-cost plan over each point's nearest
+//! candidates, completed by the north-west corner rule along the principal
+//! direction (on 200 x 810 points it saves about 10% of the pivots that a
+//! north-west corner start needs).
 
 use super::{steps, MetricError};
 
@@ -20,9 +23,18 @@ pub fn emd(a: &[f64], b: &[f64], dim: usize) -> Result<f64, MetricError> {
     let cost = cost_matrix(a, b, dim, n, m);
     let g = gcd(n, m);
     let (supply, demand) = ((m / g) as i64, (n / g) as i64);
-    let mut simplex = Simplex::new(n, m, &cost, supply, demand, &initial_order(a, b, dim, n, m));
+    let order = initial_order(a, b, dim, n, m);
+    // Orden's perturbation: every first point supplies one unit more in n + 1,
+    // one second point demands the n extra. No basis is then degenerate, so every
+    // pivot lowers the cost (no cycling), and an optimal basis of the perturbed
+    // problem is optimal for the uniform one.
+    let scale = n as i64 + 1;
+    let supplies = vec![scale * supply + 1; n];
+    let mut demands = vec![scale * demand; m];
+    demands[order.1[m - 1]] += n as i64;
+    let mut simplex = Simplex::new(n, m, &cost, &supplies, &demands, &order);
     simplex.solve();
-    Ok(simplex.total_cost() / (n as f64 * supply as f64))
+    Ok(simplex.basis_cost(supply, demand) / (n as f64 * supply as f64))
 }
 
 fn gcd(a: usize, b: usize) -> usize {
@@ -38,16 +50,30 @@ fn cost_matrix(a: &[f64], b: &[f64], dim: usize, n: usize, m: usize) -> Vec<f64>
     for i in 0..n {
         let x = &a[i * dim..(i + 1) * dim];
         for (j, c) in cost[i * m..(i + 1) * m].iter_mut().enumerate() {
-            let y = &b[j * dim..(j + 1) * dim];
-            *c = x
-                .iter()
-                .zip(y)
-                .map(|(p, q)| (p - q) * (p - q))
-                .sum::<f64>()
-                .sqrt();
+            *c = squared_distance(x, &b[j * dim..(j + 1) * dim]).sqrt();
         }
     }
     cost
+}
+
+/// Four partial sums side by side, so the compiler can use vector lanes (a
+/// single running sum would have to add in order).
+fn squared_distance(x: &[f64], y: &[f64]) -> f64 {
+    let mut lanes = [0.0f64; 4];
+    let (xs, ys) = (x.chunks_exact(4), y.chunks_exact(4));
+    let tail: f64 = xs
+        .remainder()
+        .iter()
+        .zip(ys.remainder())
+        .map(|(p, q)| (p - q) * (p - q))
+        .sum();
+    for (p, q) in xs.zip(ys) {
+        for l in 0..4 {
+            let d = p[l] - q[l];
+            lanes[l] += d * d;
+        }
+    }
+    (lanes[0] + lanes[1]) + (lanes[2] + lanes[3]) + tail
 }
 
 /// Both sets' indices sorted along the leading principal direction of their union
@@ -116,6 +142,83 @@ impl UnionFind {
     }
 }
 
+const NIL: u32 = u32::MAX;
+
+/// The basic cells at each node as doubly linked lists in flat arrays, so the
+/// tree walks of every pivot stay in a few cache lines. Entry e (a basic cell)
+/// has slot 2e at its source and 2e + 1 at its sink.
+struct Incidence {
+    /// Per node, its first slot.
+    head: Vec<u32>,
+    /// Per slot, the next and previous slot at the same node, and the node at
+    /// the entry's other end.
+    next: Vec<u32>,
+    prev: Vec<u32>,
+    other: Vec<u32>,
+    /// Per entry, its cell.
+    cell: Vec<u32>,
+    free: Vec<u32>,
+}
+
+impl Incidence {
+    fn new(nodes: usize) -> Self {
+        Self {
+            head: vec![NIL; nodes],
+            next: Vec::with_capacity(2 * nodes),
+            prev: Vec::with_capacity(2 * nodes),
+            other: Vec::with_capacity(2 * nodes),
+            cell: Vec::with_capacity(nodes),
+            free: Vec::new(),
+        }
+    }
+
+    /// Adds the cell between `source` and `sink` (node indices), returning its entry.
+    fn insert(&mut self, source: usize, sink: usize, cell: usize) -> u32 {
+        let entry = match self.free.pop() {
+            Some(entry) => {
+                self.cell[entry as usize] = cell as u32;
+                entry
+            }
+            None => {
+                self.cell.push(cell as u32);
+                self.next.extend([NIL, NIL]);
+                self.prev.extend([NIL, NIL]);
+                self.other.extend([NIL, NIL]);
+                (self.cell.len() - 1) as u32
+            }
+        };
+        for (slot, (at, other)) in [(2 * entry, (source, sink)), (2 * entry + 1, (sink, source))] {
+            let s = slot as usize;
+            self.other[s] = other as u32;
+            self.prev[s] = NIL;
+            self.next[s] = self.head[at];
+            if self.head[at] != NIL {
+                self.prev[self.head[at] as usize] = slot;
+            }
+            self.head[at] = slot;
+        }
+        entry
+    }
+
+    fn remove(&mut self, entry: u32) {
+        for slot in [2 * entry, 2 * entry + 1] {
+            let s = slot as usize;
+            let (prev, next) = (self.prev[s], self.next[s]);
+            if next != NIL {
+                self.prev[next as usize] = prev;
+            }
+            if prev != NIL {
+                self.next[prev as usize] = next;
+            } else {
+                // The slot heads its node's list: the node is the other slot's `other`.
+                let at = self.other[(slot ^ 1) as usize] as usize;
+                self.head[at] = next;
+            }
+        }
+        self.free.push(entry);
+    }
+}
+
 /// The network simplex state. Nodes 0..n are the first set's points (sources),
 /// n..n+m the second's (sinks); a cell (i, j) is the arc i -> n + j.
 struct Simplex<'a> {
@@ -124,17 +227,22 @@ struct Simplex<'a> {
     cost: &'a [f64],
     /// Flow on each cell, by cell index i * m + j (zero off the basis).
     flow: Vec<i64>,
-    /// Basic cells at each node: (neighbour node, cell).
-    adjacent: Vec<Vec<(usize, usize)>>,
+    /// The basic cells at each node.
+    incidence: Incidence,
     parent: Vec<usize>,
-    /// The basic cell to the parent.
+    /// The basic cell to the parent, and its entry in `incidence`.
     parent_cell: Vec<usize>,
+    parent_entry: Vec<u32>,
     depth: Vec<usize>,
     /// y_i + y_j = c_ij on every basic cell.
     potential: Vec<f64>,
     block: usize,
     cursor: usize,
     tolerance: f64,
+    /// Scratch reused by every pivot: the cycle's two sides and a DFS stack.
+    from_j: Vec<usize>,
+    from_i: Vec<usize>,
+    stack: Vec<usize>,
 }
 
 impl<'a> Simplex<'a> {
@@ -142,8 +250,8 @@ impl<'a> Simplex<'a> {
         n: usize,
         m: usize,
         cost: &'a [f64],
-        supply: i64,
-        demand: i64,
+        supply: &[i64],
+        demand: &[i64],
         order: &(Vec<usize>, Vec<usize>),
     ) -> Self {
         let nodes = n + m;
@@ -153,19 +261,22 @@ impl<'a> Simplex<'a> {
             m,
             cost,
             flow: vec![0; n * m],
-            adjacent: vec![Vec::new(); nodes],
+            incidence: Incidence::new(nodes),
             parent: vec![NONE; nodes],
             parent_cell: vec![NONE; nodes],
+            parent_entry: vec![NIL; nodes],
             depth: vec![0; nodes],
             potential: vec![0.0; nodes],
-            // 4 sqrt(n m): on 200 x 810 points, 45% fewer pivots than LEMON's
-            // sqrt(n m) for a little more pricing per pivot.
-            block: (4.0 * ((n * m) as f64).sqrt()).ceil() as usize,
+            // 2 sqrt(n m) (LEMON: sqrt(n m)): on 200 x 810 points the fastest of
+            // 1-8 sqrt(n m); larger blocks save pivots but price more per pivot.
+            block: (2.0 * ((n * m) as f64).sqrt()).ceil() as usize,
             cursor: 0,
             tolerance: 1e-12 * scale.max(1.0),
+            from_j: Vec::new(),
+            from_i: Vec::new(),
+            stack: Vec::new(),
         };
         s.initial_basis(supply, demand, order);
-        s.rebuild(0);
         s
     }
 
@@ -173,10 +284,10 @@ impl<'a> Simplex<'a> {
     /// point's nearest candidates (every allocation exhausts a point, so its cells
     /// form a forest), the remainder by the north-west corner along the principal
     /// direction, then zero-flow cells joining the forest into a spanning tree.
-    fn initial_basis(&mut self, supply: i64, demand: i64, order: &(Vec<usize>, Vec<usize>)) {
+    fn initial_basis(&mut self, supply: &[i64], demand: &[i64], order: &(Vec<usize>, Vec<usize>)) {
         let (n, m) = (self.n, self.m);
-        let mut left_supply = vec![supply; n];
-        let mut left_demand = vec![demand; m];
+        let mut left_supply = supply.to_vec();
+        let mut left_demand = demand.to_vec();
         let mut components = UnionFind::new(n + m);
         let mut cells = 0usize;
         // Candidates: each first-set point's nearest second-set points.
@@ -247,50 +358,48 @@ impl<'a> Simplex<'a> {
                 }
             }
         }
-        self.rebuild(0);
+        self.hang_from(0, None);
     }
 
     fn add_cell(&mut self, i: usize, j: usize, amount: i64) {
         let cell = i * self.m + j;
         self.flow[cell] = amount;
-        self.adjacent[i].push((self.n + j, cell));
-        self.adjacent[self.n + j].push((i, cell));
+        self.incidence.insert(i, self.n + j, cell);
     }
 
-    fn remove_cell(&mut self, cell: usize) {
-        let (i, j) = (cell / self.m, cell % self.m);
-        self.flow[cell] = 0;
-        for node in [i, self.n + j] {
-            let list = &mut self.adjacent[node];
-            let at = list
-                .iter()
-                .position(|&(_, c)| c == cell)
-                .expect("basic cell");
-            list.swap_remove(at);
-        }
-    }
-
-    fn cell_cost(&self, cell: usize) -> f64 {
-        self.cost[cell]
-    }
-
-    /// Parents, depths and potentials of the subtree hanging from `root`, from
-    /// `root`'s own (already set) values.
-    fn rebuild(&mut self, root: usize) {
-        let mut stack = vec![root];
+    /// Parents and depths of the subtree hanging from `root` (whose own are
+    /// set). Without a `shift` the potentials are derived from the costs; with
+    /// one, the subtree's potentials move by `shift` (sources) and -`shift`
+    /// (sinks), which keeps y_i + y_j = c_ij on its cells without reading the
+    /// cost matrix.
+    fn hang_from(&mut self, root: usize, shift: Option<f64>) {
+        let n = self.n;
+        let mut stack = std::mem::take(&mut self.stack);
+        stack.clear();
+        stack.push(root);
         while let Some(node) = stack.pop() {
-            for k in 0..self.adjacent[node].len() {
-                let (next, cell) = self.adjacent[node][k];
-                if next == self.parent[node] && cell == self.parent_cell[node] {
+            let (up, depth) = (self.parent_entry[node], self.depth[node] + 1);
+            let mut slot = self.incidence.head[node];
+            while slot != NIL {
+                let (next, entry) = (self.incidence.other[slot as usize] as usize, slot >> 1);
+                slot = self.incidence.next[slot as usize];
+                if entry == up {
                     continue;
                 }
+                let cell = self.incidence.cell[entry as usize] as usize;
                 self.parent[next] = node;
                 self.parent_cell[next] = cell;
-                self.depth[next] = self.depth[node] + 1;
-                self.potential[next] = self.cell_cost(cell) - self.potential[node];
+                self.parent_entry[next] = entry;
+                self.depth[next] = depth;
+                self.potential[next] = match shift {
+                    None => self.cost[cell] - self.potential[node],
+                    Some(shift) if next < n => self.potential[next] + shift,
+                    Some(shift) => self.potential[next] - shift,
+                };
                 stack.push(next);
             }
         }
+        self.stack = stack;
     }
 
     /// The cell with the most negative reduced cost in the next block(s), if any.
@@ -311,10 +420,14 @@ impl<'a> Simplex<'a> {
                 let (ui, j0) = (self.potential[i], cell - i * m);
                 let costs = &self.cost[cell..row_end];
                 let sinks = &sink_potential[j0..j0 + costs.len()];
-                for (k, (&c, &v)) in costs.iter().zip(sinks).enumerate() {
-                    let reduced = c - ui - v;
-                    if reduced < best.1 {
-                        best = (cell + k, reduced);
+                // The segment's minimum first (branch-free, in vector lanes);
+                // its position only when it beats the best so far.
+                if lowest_reduced(costs, sinks, ui) < best.1 {
+                    for (k, (&c, &v)) in costs.iter().zip(sinks).enumerate() {
+                        let reduced = c - ui - v;
+                        if reduced < best.1 {
+                            best = (cell + k, reduced);
+                        }
                     }
                 }
                 cell = row_end;
@@ -339,71 +452,111 @@ impl<'a> Simplex<'a> {
         // The cycle: entering (+), then the tree path from j up to the apex and
         // down to i. Walking up from j, a sink's parent cell is traversed sink ->
         // source (-), a source's source -> sink (+); from i's side the opposite.
-        let mut minus: Vec<(usize, usize)> = Vec::new(); // (cell, the child node below it)
-        let mut plus: Vec<usize> = Vec::new();
+        let (mut from_j, mut from_i) = (
+            std::mem::take(&mut self.from_j),
+            std::mem::take(&mut self.from_i),
+        );
+        from_j.clear();
+        from_i.clear();
         let (mut u, mut v) = (j, i);
-        let mut from_j: Vec<(usize, bool)> = Vec::new();
-        let mut from_i: Vec<(usize, bool)> = Vec::new();
         while u != v {
             if self.depth[u] >= self.depth[v] {
-                from_j.push((u, u >= self.n));
+                from_j.push(u);
                 u = self.parent[u];
             } else {
-                from_i.push((v, v < self.n));
+                from_i.push(v);
                 v = self.parent[v];
             }
         }
-        for &(node, is_minus) in from_j.iter().chain(from_i.iter()) {
+        let n = self.n;
+        let minus_j = |node: usize| node >= n;
+        let minus_i = |node: usize| node < n;
+        // The leaving cell: the first blocking one met going round from j (the
+        // perturbed masses make it unique, and theta > 0).
+        let (mut cut, mut cut_on_j_side, mut theta) = (NONE, true, i64::MAX);
+        for &node in &from_j {
+            let f = self.flow[self.parent_cell[node]];
+            if minus_j(node) && f < theta {
+                (cut, theta) = (node, f);
+            }
+        }
+        for &node in &from_i {
+            let f = self.flow[self.parent_cell[node]];
+            if minus_i(node) && f < theta {
+                (cut, cut_on_j_side, theta) = (node, false, f);
+            }
+        }
+        for &node in &from_j {
             let cell = self.parent_cell[node];
-            if is_minus {
-                minus.push((cell, node));
-            } else {
-                plus.push(cell);
-            }
+            self.flow[cell] += if minus_j(node) { -theta } else { theta };
         }
-        // The leaving cell: the first blocking one met going round from j.
-        let (mut leaving, mut theta) = ((NONE, NONE), i64::MAX);
-        for &(cell, node) in &minus {
-            let f = self.flow[cell];
-            if f < theta {
-                theta = f;
-                leaving = (cell, node);
-            }
+        for &node in &from_i {
+            let cell = self.parent_cell[node];
+            self.flow[cell] += if minus_i(node) { -theta } else { theta };
         }
-        for &(cell, _) in &minus {
-            self.flow[cell] -= theta;
-        }
-        for cell in plus {
-            self.flow[cell] += theta;
-        }
-        // Swap the cells in the tree: cutting `leaving` detaches the subtree of
-        // its child; the entering cell hangs it back from whichever of i, j it holds.
-        let (leaving_cell, cut) = leaving;
-        self.remove_cell(leaving_cell);
-        let in_cut = |s: &Self, mut node: usize| -> bool {
-            while node != NONE {
-                if node == cut {
-                    return true;
-                }
-                node = s.parent[node];
-            }
-            false
+        self.from_j = from_j;
+        self.from_i = from_i;
+        // Swap the cells in the tree: cutting the leaving cell detaches the
+        // subtree below `cut`, which holds j if `cut` is on j's side, else i; the
+        // entering cell hangs it back from the other end.
+        self.flow[self.parent_cell[cut]] = 0;
+        self.incidence.remove(self.parent_entry[cut]);
+        let (inner, outer) = if cut_on_j_side { (j, i) } else { (i, j) };
+        self.flow[entering] = theta;
+        let entry = self.incidence.insert(i, j, entering);
+        let potential = self.cost[entering] - self.potential[outer];
+        let shift = if inner < n {
+            potential - self.potential[inner]
+        } else {
+            self.potential[inner] - potential
         };
-        let (inner, outer) = if in_cut(self, i) { (i, j) } else { (j, i) };
-        self.add_cell(i, j - self.n, theta);
         self.parent[inner] = outer;
         self.parent_cell[inner] = entering;
+        self.parent_entry[inner] = entry;
         self.depth[inner] = self.depth[outer] + 1;
-        self.potential[inner] = self.cell_cost(entering) - self.potential[outer];
-        self.rebuild(inner);
+        self.potential[inner] = potential;
+        self.hang_from(inner, Some(shift));
     }
 
-    fn total_cost(&self) -> f64 {
-        self.flow
-            .iter()
-            .zip(self.cost)
-            .filter(|(&f, _)| f != 0)
-            .map(|(&f, &c)| f as f64 * c)
-            .sum()
+    /// The cost of the final basis's flows for the unperturbed uniform masses
+    /// (`supply` per source, `demand` per sink): each tree cell carries the net
+    /// mass of the subtree below it.
+    fn basis_cost(&self, supply: i64, demand: i64) -> f64 {
+        let (n, m) = (self.n, self.m);
+        let mut nodes: Vec<usize> = (0..n + m).collect();
+        nodes.sort_unstable_by_key(|&x| std::cmp::Reverse(self.depth[x]));
+        let mut net: Vec<i64> = (0..n + m)
+            .map(|x| if x < n { supply } else { -demand })
+            .collect();
+        let mut total = 0.0;
+        for &x in &nodes {
+            let up = self.parent[x];
+            if up == NONE {
+                continue;
+            }
+            let flow = if x < n { net[x] } else { -net[x] };
+            debug_assert!(flow >= 0, "an optimal basis carries no negative flow");
+            total += flow as f64 * self.cost[self.parent_cell[x]];
+            net[up] += net[x];
+        }
+        total
     }
+}
+
+/// min_k (costs[k] - ui - sinks[k]) over four lanes.
+fn lowest_reduced(costs: &[f64], sinks: &[f64], ui: f64) -> f64 {
+    let mut lanes = [f64::INFINITY; 4];
+    let (cs, vs) = (costs.chunks_exact(4), sinks.chunks_exact(4));
+    let tail = cs
+        .remainder()
+        .iter()
+        .zip(vs.remainder())
+        .fold(f64::INFINITY, |acc, (&c, &v)| acc.min(c - ui - v));
+    for (c, v) in cs.zip(vs) {
+        for l in 0..4 {
+            let r = c[l] - ui - v[l];
+            lanes[l] = if r < lanes[l] { r } else { lanes[l] };
+        }
+    }
+    lanes[0].min(lanes[1]).min(lanes[2].min(lanes[3])).min(tail)
 }

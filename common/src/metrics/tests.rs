@@ -112,6 +112,22 @@ fn emd_matches_pot() {
         let (a, b) = (random_walk(&mut rng, n, dim), random_walk(&mut rng, m, dim));
         close(emd(&a, &b, dim).unwrap(), reference_emd(&a, &b, dim), "EMD");
     }
+    // Points on a coarse grid: repeated points and equal costs everywhere, the
+    // degenerate bases that the perturbed masses must get through; equal sizes
+    // (an assignment), and the larger set first.
+    for (n, m, dim) in [(60, 60, 3), (90, 40, 2), (1, 30, 2), (45, 45, 1)] {
+        let mut grid = |count: usize| -> Vec<f64> {
+            (0..count * dim)
+                .map(|_| rng.gen_range(0..3) as f64)
+                .collect()
+        };
+        let (a, b) = (grid(n), grid(m));
+        close(
+            emd(&a, &b, dim).unwrap(),
+            reference_emd(&a, &b, dim),
+            "EMD on a grid",
+        );
+    }
 }
 
 #[test]
