@@ -420,15 +420,9 @@ impl<'a> Simplex<'a> {
                 let (ui, j0) = (self.potential[i], cell - i * m);
                 let costs = &self.cost[cell..row_end];
                 let sinks = &sink_potential[j0..j0 + costs.len()];
-                // The segment's minimum first (branch-free, in vector lanes);
-                // its position only when it beats the best so far.
-                if lowest_reduced(costs, sinks, ui) < best.1 {
-                    for (k, (&c, &v)) in costs.iter().zip(sinks).enumerate() {
-                        let reduced = c - ui - v;
-                        if reduced < best.1 {
-                            best = (cell + k, reduced);
-                        }
-                    }
+                let (k, reduced) = lowest_reduced(costs, sinks, ui);
+                if reduced < best.1 {
+                    best = (cell + k, reduced);
                 }
                 cell = row_end;
             }
@@ -543,20 +537,33 @@ impl<'a> Simplex<'a> {
     }
 }
 
-/// min_k (costs[k] - ui - sinks[k]) over four lanes.
-fn lowest_reduced(costs: &[f64], sinks: &[f64], ui: f64) -> f64 {
-    let mut lanes = [f64::INFINITY; 4];
+/// The position and value of min_k (costs[k] - ui - sinks[k]), in four
+/// independent lanes (branch-free selects the compiler can vectorise; one running
+/// minimum would be a chain of dependent compares).
+fn lowest_reduced(costs: &[f64], sinks: &[f64], ui: f64) -> (usize, f64) {
+    let mut value = [f64::INFINITY; 4];
+    let mut at = [0usize; 4];
     let (cs, vs) = (costs.chunks_exact(4), sinks.chunks_exact(4));
-    let tail = cs
-        .remainder()
-        .iter()
-        .zip(vs.remainder())
-        .fold(f64::INFINITY, |acc, (&c, &v)| acc.min(c - ui - v));
-    for (c, v) in cs.zip(vs) {
-        for l in 0..4 {
-            let r = c[l] - ui - v[l];
-            lanes[l] = if r < lanes[l] { r } else { lanes[l] };
+    let start = costs.len() - cs.remainder().len();
+    let mut best = (NONE, f64::INFINITY);
+    for (k, (&c, &v)) in cs.remainder().iter().zip(vs.remainder()).enumerate() {
+        let r = c - ui - v;
+        if r < best.1 {
+            best = (start + k, r);
         }
     }
-    lanes[0].min(lanes[1]).min(lanes[2].min(lanes[3])).min(tail)
+    for (chunk, (c, v)) in cs.zip(vs).enumerate() {
+        for l in 0..4 {
+            let r = c[l] - ui - v[l];
+            let lower = r < value[l];
+            value[l] = if lower { r } else { value[l] };
+            at[l] = if lower { 4 * chunk + l } else { at[l] };
+        }
+    }
+    for l in 0..4 {
+        if value[l] < best.1 || (value[l] == best.1 && at[l] < best.0) {
+            best = (at[l], value[l]);
+        }
+    }
+    best
 }
