@@ -6,7 +6,6 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
-use anyhow::Context;
 use clap::Parser;
 use himaq_actor::assets;
 use himaq_actor::env::AdroitEnv;
@@ -56,13 +55,7 @@ fn main() -> anyhow::Result<()> {
 }
 
 fn run(args: &Args, cfg: &TrainConfig, stop: &Arc<AtomicBool>) -> anyhow::Result<()> {
-    let pretrained = cfg
-        .train
-        .pretrained
-        .as_ref()
-        .context("config.toml has no train.pretrained")?;
-    let (mut codebook, _) = MacroVqVae::load(&pretrained.join("checkpoints"), Device::Cpu)?;
-    codebook.shape.policy_over = cfg.train.policy_over;
+    let codebook = MacroVqVae::load_for_training(cfg, Device::Cpu)?;
     let task = cfg.run.task;
     let env = AdroitEnv::new(task, &assets::locate(cfg.data.assets.as_deref())?)?;
     let codes = codebook.shape.policy_codes();

@@ -67,11 +67,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         })
         .max(1);
     tch::set_num_threads(1);
-    let pretrained = cfg
-        .train
-        .pretrained
-        .clone()
-        .context("config.toml has no train.pretrained")?;
+    let pretrained = himaq_common::codebook::pretrained_run(&cfg)?.to_path_buf();
     let (policy_path, which) = checkpoint(run_dir, args.checkpoint)?;
     let source = demos::locate(task, args.demos.as_deref().or(cfg.data.demos.as_deref()))?;
     let loaded = demos::load(&source, task)?;
@@ -150,7 +146,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         policy_path.display()
     );
     let episodes = parallel(args.episodes, threads, |i| {
-        agent_episode(&cfg, &pretrained, &policy_path, i)
+        agent_episode(&cfg, &policy_path, i)
     })?;
     let per_episode = parallel(episodes.len(), threads, |i| {
         to_test(&episodes[i].trajectory)
@@ -277,15 +273,9 @@ fn flatten(rows: Vec<Vec<f64>>) -> Vec<f64> {
     rows.into_iter().flatten().collect()
 }
 
-fn agent_episode(
-    cfg: &TrainConfig,
-    pretrained: &Path,
-    policy_path: &Path,
-    index: usize,
-) -> anyhow::Result<Episode> {
+fn agent_episode(cfg: &TrainConfig, policy_path: &Path, index: usize) -> anyhow::Result<Episode> {
     let task = cfg.run.task;
-    let (mut codebook, _) = MacroVqVae::load(&pretrained.join("checkpoints"), Device::Cpu)?;
-    codebook.shape.policy_over = cfg.train.policy_over;
+    let codebook = MacroVqVae::load_for_training(cfg, Device::Cpu)?;
     let mut policy = PolicyNet::new(
         task.obs_dim(),
         codebook.shape.policy_codes(),

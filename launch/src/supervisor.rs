@@ -15,7 +15,7 @@ use tokio::process::{Child, Command};
 use tokio::signal::unix::{signal as unix_signal, SignalKind};
 
 use anyhow::Context;
-use himaq_common::codebook::CodebookMeta;
+use himaq_common::codebook::{pretrained_run, CodebookMeta};
 use himaq_common::config::TrainConfig;
 use himaq_common::messages::Control;
 use himaq_common::policy::PolicyNet;
@@ -87,14 +87,7 @@ async fn stop_with_grace(child: &mut Child, grace: Duration) -> Option<std::proc
 
 /// The sizes every process of a run opens its services with.
 pub fn run_shape(cfg: &TrainConfig) -> anyhow::Result<RunShape> {
-    let pretrained = cfg
-        .train
-        .pretrained
-        .as_ref()
-        .context("config.toml has no train.pretrained")?;
-    let meta: CodebookMeta = serde_json::from_str(&std::fs::read_to_string(
-        pretrained.join("checkpoints/codebook.json"),
-    )?)?;
+    let meta = CodebookMeta::read(&pretrained_run(cfg)?.join("checkpoints"))?;
     let task = cfg.run.task;
     let mut codebook_shape = meta.shape();
     codebook_shape.policy_over = cfg.train.policy_over;

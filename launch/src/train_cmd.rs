@@ -4,7 +4,6 @@
 use std::path::Path;
 use std::process::ExitCode;
 
-use anyhow::Context;
 use himaq_common::codebook::CodebookMeta;
 use himaq_common::config::{self, Algorithm, PretrainConfig, TrainConfig};
 use himaq_common::{demos, run_dir};
@@ -133,17 +132,13 @@ fn adopt_codebook_shape(cfg: &mut TrainConfig, meta: &CodebookMeta) -> anyhow::R
 }
 
 fn check_pretrained(dir: &Path) -> anyhow::Result<CodebookMeta> {
-    let meta = dir
-        .join("checkpoints")
-        .join(himaq_common::codebook::META_FILE);
+    let checkpoints = dir.join("checkpoints");
+    let meta = checkpoints.join(himaq_common::codebook::META_FILE);
     anyhow::ensure!(
         meta.is_file(),
         "{} is not a pretraining run: {} is missing (run `himaq pretrain` first, or omit --pretrained)",
         dir.display(),
         meta.display()
     );
-    let text =
-        std::fs::read_to_string(&meta).with_context(|| format!("reading {}", meta.display()))?;
-    serde_json::from_str(&text)
-        .with_context(|| format!("{} is not a codebook description", meta.display()))
+    Ok(CodebookMeta::read(&checkpoints)?)
 }

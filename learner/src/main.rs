@@ -50,13 +50,7 @@ fn main() -> anyhow::Result<()> {
         signal_hook::flag::register(signal, stop.clone())?;
     }
     let device = himaq_common::torch_runtime::select_device(cfg.run.device)?;
-    let pretrained = cfg
-        .train
-        .pretrained
-        .clone()
-        .ok_or_else(|| anyhow::anyhow!("config.toml has no train.pretrained"))?;
-    let (mut codebook, _) = MacroVqVae::load(&pretrained.join("checkpoints"), device)?;
-    codebook.shape.policy_over = cfg.train.policy_over;
+    let codebook = MacroVqVae::load_for_training(&cfg, device)?;
     let task = cfg.run.task;
     let policy = PolicyNet::new(
         task.obs_dim(),
@@ -73,7 +67,7 @@ fn main() -> anyhow::Result<()> {
     };
     let human = match cfg.train.algo {
         Algorithm::Sac => Replay::new(1, task.obs_dim()),
-        Algorithm::Rlpd | Algorithm::Iql => human_transitions(&cfg, &pretrained, &codebook)?,
+        Algorithm::Rlpd | Algorithm::Iql => human_transitions(&cfg, &codebook)?,
     };
     let mut algo: Box<dyn algos::Algorithm> = match cfg.train.algo {
         Algorithm::Rlpd => Box::new(DiscreteSac::new(
@@ -114,11 +108,8 @@ fn main() -> anyhow::Result<()> {
 }
 
 /// The train split of the pretraining run's demos, relabelled with policy codes.
-fn human_transitions(
-    cfg: &TrainConfig,
-    pretrained: &std::path::Path,
-    codebook: &MacroVqVae,
-) -> anyhow::Result<Replay> {
+fn human_transitions(cfg: &TrainConfig, codebook: &MacroVqVae) -> anyhow::Result<Replay> {
+    let pretrained = himaq_common::codebook::pretrained_run(cfg)?;
     let source = demos::locate(cfg.run.task, cfg.data.demos.as_deref())?;
     let loaded = demos::load(&source, cfg.run.task)?;
     let (train, _) = pretrain::read_split(pretrained, loaded.len())

@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
 use super::model::{CodebookShape, MacroVqVae};
-use crate::config::DecoderInput;
+use crate::config::{DecoderInput, TrainConfig};
 
 pub const WEIGHTS_FILE: &str = "codebook.safetensors";
 pub const META_FILE: &str = "codebook.json";
@@ -44,7 +44,37 @@ pub enum CodebookLoadError {
     Weights { path: PathBuf, message: String },
 }
 
+/// Why a training run's codebooks could not be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum PretrainedError {
+    #[error("config.toml has no train.pretrained (the pretraining run whose codebooks the policy acts through)")]
+    NotSet,
+    #[error(transparent)]
+    Load(#[from] CodebookLoadError),
+}
+
+/// The pretraining run a training run's codebooks come from (`train.pretrained`).
+pub fn pretrained_run(cfg: &TrainConfig) -> Result<&Path, PretrainedError> {
+    cfg.train
+        .pretrained
+        .as_deref()
+        .ok_or(PretrainedError::NotSet)
+}
+
 impl CodebookMeta {
+    /// Reads `codebook.json` from `dir` (a run's `checkpoints/` folder).
+    pub fn read(dir: &Path) -> Result<Self, CodebookLoadError> {
+        let path = dir.join(META_FILE);
+        let text = std::fs::read_to_string(&path).map_err(|source| CodebookLoadError::Io {
+            path: path.clone(),
+            source,
+        })?;
+        serde_json::from_str(&text).map_err(|e| CodebookLoadError::Meta {
+            path,
+            message: e.to_string(),
+        })
+    }
+
     /// The metadata of a model of `shape`, trained for `task` with `seed`.
     pub fn describe(task: &str, seed: u64, epochs: usize, shape: &CodebookShape) -> Self {
         Self {
@@ -98,18 +128,17 @@ impl MacroVqVae {
             .map_err(|e| tch::TchError::FileFormat(e.to_string()))
     }
 
+    /// The codebooks a training run acts through: its `train.pretrained` run's,
+    /// with the policy over the codes that `train.policy_over` names.
+    pub fn load_for_training(cfg: &TrainConfig, device: Device) -> Result<Self, PretrainedError> {
+        let (mut model, _) = Self::load(&pretrained_run(cfg)?.join("checkpoints"), device)?;
+        model.shape.policy_over = cfg.train.policy_over;
+        Ok(model)
+    }
+
     /// Loads a saved codebook from `dir` (a run's `checkpoints/` folder).
     pub fn load(dir: &Path, device: Device) -> Result<(Self, CodebookMeta), CodebookLoadError> {
-        let meta_path = dir.join(META_FILE);
-        let text = std::fs::read_to_string(&meta_path).map_err(|source| CodebookLoadError::Io {
-            path: meta_path.clone(),
-            source,
-        })?;
-        let meta: CodebookMeta =
-            serde_json::from_str(&text).map_err(|e| CodebookLoadError::Meta {
-                path: meta_path,
-                message: e.to_string(),
-            })?;
+        let meta = CodebookMeta::read(dir)?;
         let weights = dir.join(WEIGHTS_FILE);
         let weight_error = |message: String| CodebookLoadError::Weights {
             path: weights.clone(),

@@ -13,7 +13,9 @@ mod losses;
 mod model;
 pub mod reinit;
 
-pub use checkpoint::{CodebookLoadError, CodebookMeta, META_FILE, WEIGHTS_FILE};
+pub use checkpoint::{
+    pretrained_run, CodebookLoadError, CodebookMeta, PretrainedError, META_FILE, WEIGHTS_FILE,
+};
 pub use losses::{LossWeights, Losses};
 pub use model::{CodebookShape, MacroVqVae, Quantized};
 
