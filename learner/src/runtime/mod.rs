@@ -27,7 +27,7 @@ use crate::replay::Replay;
 mod stats;
 mod stream;
 
-use stats::{check_finite, format_duration, short, EpisodeWindow, StatMeans};
+use stats::{check_finite, format_duration, short, Interval, StatMeans};
 use stream::{check_order, ActorStream};
 
 /// Why the learner loop stopped with an error.
@@ -101,35 +101,10 @@ pub fn run(
         human,
         resume,
     } = inputs;
-    let checkpoints = run_dir.join("checkpoints");
     let mut online = Replay::new(cfg.train.replay_capacity, shape.obs_dim);
-    let (mut rng, mut st) = if resume {
-        let saved = checkpoint::load(&checkpoints)?;
-        algo.load_state(&saved.learner)?;
-        online.load_state(&saved.replay, "online")?;
-        tracing::info!(
-            "resumed at {} macro decisions, {} updates, {} episodes, {} online transitions in replay",
-            saved.state.counters.macro_decisions,
-            saved.state.counters.updates,
-            saved.state.counters.episodes,
-            online.len()
-        );
-        (saved.state.rng.restore()?, saved.state)
-    } else {
-        let rng = rand_chacha::ChaCha8Rng::seed_from_u64(cfg.run.seed);
-        let state = LoopState {
-            counters: LearnerCounters::default(),
-            rng: RngState::of(&rng),
-            offline_updates_done: 0,
-            online_updates: 0,
-            next_evaluation_at: cfg.train.eval_every_decisions,
-            best: None,
-            evaluations: Vec::new(),
-            next_generation: 0,
-            elapsed_s: 0.0,
-        };
-        (rng, state)
-    };
+    let mut book = Bookkeeping::open(cfg, run_dir)?;
+    let (mut rng, mut st) = start_state(cfg, &book.checkpoints, algo, &mut online, resume)?;
+    book.started = Instant::now() - Duration::from_secs_f64(st.elapsed_s);
     // The human half of RLPD's batches, or IQL's offline data, must exist.
     if human.is_empty() && cfg.train.algo != AlgorithmName::Sac {
         return Err(LearnerError::NoData(format!(
@@ -142,77 +117,10 @@ pub fn run(
     let weights = transport::WeightsSender::new(&node, run_id, &shape)?;
     let episodes = transport::EpisodeReceiver::new(&node, run_id, &shape)?;
     let control = transport::ControlSender::new(&node, run_id, &shape)?;
-    let mut metrics = MetricsLog::open(&run_dir.join("metrics.jsonl"))?;
     let mut streams: HashMap<u32, ActorStream> = HashMap::new();
-    let interval = Duration::from_secs_f64(cfg.log.interval_s);
-    let checkpoint_every = Duration::from_secs_f64(cfg.train.checkpoint_every_minutes * 60.0);
-    let started = Instant::now() - Duration::from_secs_f64(st.elapsed_s);
     let launcher = run_dir::ParentWatch::new();
-    let save = |st: &mut LoopState,
-                algo: &dyn Algorithm,
-                online: &Replay,
-                rng: &rand_chacha::ChaCha8Rng|
-     -> Result<(), LearnerError> {
-        st.rng = RngState::of(rng);
-        st.elapsed_s = started.elapsed().as_secs_f64();
-        checkpoint::save(&checkpoints, algo, online, st)?;
-        if let Err(err) = crate::curves::write(run_dir) {
-            tracing::warn!("plots not written: {err}");
-        }
-        tracing::info!(
-            "checkpoint written ({} macro decisions, {} updates)",
-            st.counters.macro_decisions,
-            st.counters.updates
-        );
-        Ok(())
-    };
-    let mut last_checkpoint = Instant::now();
 
-    // Offline stage (IQL): updates on the human data alone, before any acting.
-    let mut means = StatMeans::default();
-    let mut last_log = Instant::now();
-    let offline_total = algo.offline_updates();
-    let mut last_offline = st.offline_updates_done;
-    while st.offline_updates_done < offline_total && !stop.load(Ordering::Relaxed) {
-        let data = Data {
-            online: &online,
-            human,
-        };
-        let stats = algo.update(&data, &mut rng).ok_or_else(|| {
-            LearnerError::NoData(format!(
-                "{} human transitions are fewer than one batch",
-                human.len()
-            ))
-        })?;
-        check_finite(&stats, "offline", st.offline_updates_done)?;
-        means.add(&stats);
-        st.offline_updates_done += 1;
-        st.counters.updates += 1;
-        if last_log.elapsed() >= interval || st.offline_updates_done == offline_total {
-            let dt = last_log.elapsed().as_secs_f64().max(1e-3);
-            let mut record = serde_json::json!({
-                "phase": "offline", "step": 0, "macro_decisions": 0, "offline_updates": st.offline_updates_done,
-                "updates": st.counters.updates, "elapsed_s": started.elapsed().as_secs_f64(),
-            });
-            means.drain_into(&mut record);
-            metrics.write(&record)?;
-            tracing::info!(
-                "offline updates {}/{} ({:.1}%) | critic loss {:.4} | policy loss {:.4} | {:.0} updates/s",
-                st.offline_updates_done,
-                offline_total,
-                100.0 * st.offline_updates_done as f64 / offline_total as f64,
-                record["critic_loss"].as_f64().unwrap_or(f64::NAN),
-                record["policy_loss"].as_f64().unwrap_or(f64::NAN),
-                (st.offline_updates_done - last_offline) as f64 / dt,
-            );
-            last_log = Instant::now();
-            last_offline = st.offline_updates_done;
-        }
-        if last_checkpoint.elapsed() >= checkpoint_every {
-            save(&mut st, algo, &online, &rng)?;
-            last_checkpoint = Instant::now();
-        }
-    }
+    offline_stage(&mut book, algo, &online, human, &mut rng, &mut st, stop)?;
 
     // Online stage. Until the warm-up is over no weights are published and the
     // actors pick uniformly random codes; IQL has no warm-up.
@@ -229,15 +137,7 @@ pub fn run(
         Ok(())
     };
     let mut round: Option<Round> = None;
-    let mut window = EpisodeWindow::default();
-    let mut last_counts = (
-        st.counters.macro_decisions,
-        st.counters.env_steps,
-        st.counters.updates,
-    );
-    let (mut lag_sum, mut lag_n) = (0u64, 0u64);
-    let mut last_log = Instant::now();
-    let mut last_evaluation: Option<evaluation::EvaluationResult> = None;
+    let mut interval = Interval::new(&st.counters);
     let mut starved = false;
     // The largest |macro reward| seen bounds every true Q-value by r / (1 - gamma):
     // estimates far above it mean the critics are diverging.
@@ -276,36 +176,18 @@ pub fn run(
                 break;
             };
             got += 1;
-            let t = match received {
-                Ok(t) => t,
+            match received {
+                Ok(t) => {
+                    take_transition(&t, &mut st, &mut streams, &mut interval);
+                    if !t.flags.unstable {
+                        online.push(&t);
+                        largest_reward = largest_reward.max(t.reward.abs());
+                    }
+                }
                 Err(err) => {
                     st.counters.corrupt_transitions += 1;
                     tracing::warn!("dropping a transition: {err}");
-                    continue;
                 }
-            };
-            check_order(&mut streams, &mut st.counters, &t);
-            let generation = (t.episode_id & ((1 << 40) - 1)) >> 24;
-            st.next_generation = st.next_generation.max(generation + 1);
-            *st.counters
-                .transitions_per_actor
-                .entry(t.actor_id)
-                .or_default() += 1;
-            let seen = st
-                .counters
-                .policy_version_per_actor
-                .entry(t.actor_id)
-                .or_default();
-            *seen = (*seen).max(t.policy_version);
-            st.counters.macro_decisions += 1;
-            st.counters.env_steps += u64::from(t.executed);
-            if t.policy_version > 0 {
-                lag_sum += st.counters.weights_version.saturating_sub(t.policy_version);
-                lag_n += 1;
-            }
-            if !t.flags.unstable {
-                online.push(&t);
-                largest_reward = largest_reward.max(t.reward.abs());
             }
         }
         if !published && st.counters.macro_decisions >= warmup {
@@ -328,7 +210,7 @@ pub fn run(
                 };
                 starved = false;
                 check_finite(&stats, "online", st.online_updates)?;
-                means.add(&stats);
+                book.means.add(&stats);
                 st.online_updates += 1;
                 st.counters.updates += 1;
                 done += 1;
@@ -351,7 +233,7 @@ pub fn run(
                 continue;
             }
             st.counters.episodes += 1;
-            window.add(&summary);
+            interval.episodes.add(&summary);
         }
         // A round ends when every episode came back, or, short of some (an actor
         // restarted mid-round), when the next one is due.
@@ -364,79 +246,18 @@ pub fn run(
             .is_some_and(|r| r.complete() || evaluation_due)
         {
             let done = round.take().expect("a round in progress");
-            if !done.complete() {
-                tracing::warn!(
-                    "an evaluation round ended short of its episodes (an actor restarted?)"
-                );
-            }
-            if let Some(result) = done.result() {
-                tracing::info!(
-                    "evaluation at {} decisions: success {:.2} (D4RL), {:.2} (final step), return {:.1} over {} episodes",
-                    result.macro_decisions, result.success_d4rl, result.success_final, result.mean_return, result.episodes
-                );
-                if st.best.as_ref().is_none_or(|best| result.beats(best)) {
-                    checkpoint::save_best(&checkpoints, algo.policy(), &done.params, &result)?;
-                    st.best = Some(result.clone());
-                }
-                st.evaluations.push(result.clone());
-                last_evaluation = Some(result);
+            if let Some(result) = close_round(done, &book.checkpoints, algo, &mut st)? {
+                interval.evaluation = Some(result);
             }
         }
         // Evaluation rounds: fresh weights, then each actor's share of episodes.
         if evaluation_due {
             publish(&mut st, algo)?;
-            let params = algo.policy().flat_params();
-            let shares = evaluation::shares(cfg.train.eval_episodes, cfg.runtime.actors);
-            for (actor, &n) in shares.iter().enumerate() {
-                if n > 0 {
-                    control.send(Control {
-                        command: Control::EVALUATE,
-                        target: actor as u32,
-                        argument: n,
-                    })?;
-                }
-            }
-            round = Some(Round::new(
-                st.counters.macro_decisions,
-                st.counters.weights_version,
-                params,
-                cfg.train.eval_episodes as u64,
-            ));
-            while st.next_evaluation_at <= st.counters.macro_decisions {
-                st.next_evaluation_at += cfg.train.eval_every_decisions;
-            }
+            round = Some(open_round(cfg, algo, &control, &mut st)?);
         }
-        if finishing || last_log.elapsed() >= interval {
-            // A final line right after the last one would show meaningless rates.
-            let dt = last_log.elapsed().as_secs_f64().max(0.5);
-            let (d0, e0, u0) = last_counts;
-            let c = &st.counters;
-            let [mean_return, success_d4rl, success_final] = window.means();
-            let mut record = serde_json::json!({
-                "phase": if published { "online" } else { "warmup" },
-                "step": c.macro_decisions, "macro_decisions": c.macro_decisions,
-                "env_steps": c.env_steps, "episodes": c.episodes, "updates": c.updates,
-                "offline_updates": st.offline_updates_done,
-                "evaluation_episodes": c.evaluation_episodes,
-                "return": mean_return, "success_d4rl": success_d4rl, "success_final": success_final,
-                "updates_per_s": (c.updates - u0) as f64 / dt,
-                "env_steps_per_s": (c.env_steps - e0) as f64 / dt,
-                "macro_decisions_per_s": (c.macro_decisions - d0) as f64 / dt,
-                "policy_lag": if lag_n == 0 { 0.0 } else { lag_sum as f64 / lag_n as f64 },
-                "weights_version": c.weights_version,
-                "online_replay": online.len(), "human_replay": human.len(),
-                "corrupt_transitions": c.corrupt_transitions, "order_violations": c.order_violations,
-                "dropped_episodes": c.dropped_episodes, "transitions_per_actor": c.transitions_per_actor,
-                "policy_version_per_actor": c.policy_version_per_actor,
-                "elapsed_s": started.elapsed().as_secs_f64(),
-            });
-            if let Some(e) = last_evaluation.take() {
-                record["eval_success_d4rl"] = e.success_d4rl.into();
-                record["eval_success_final"] = e.success_final.into();
-                record["eval_return"] = e.mean_return.into();
-                record["eval_episodes"] = e.episodes.into();
-            }
-            means.drain_into(&mut record);
+        if finishing || book.last_log.elapsed() >= book.log_every {
+            let mut record = interval.record(&st, published, &online, human, book.since_log());
+            book.means.drain_into(&mut record);
             let q_bound = largest_reward / (1.0 - cfg.train.gamma);
             record["q_bound"] = q_bound.into();
             if let Some(q) = record["q_mean"].as_f64() {
@@ -447,39 +268,286 @@ pub fn run(
                     warned_divergence = true;
                 }
             }
-            metrics.write(&record)?;
-            let rate = (c.macro_decisions - d0) as f64 / dt;
-            let left = cfg.train.macro_decisions.saturating_sub(c.macro_decisions) as f64;
-            tracing::info!(
-                "decisions {}/{} ({:.1}%) | env steps {} ({:.0}/s) | episodes {} | success {} | return {} | updates {:.0}/s | lag {:.2} | eta {}",
-                c.macro_decisions,
-                cfg.train.macro_decisions,
-                100.0 * c.macro_decisions as f64 / cfg.train.macro_decisions as f64,
-                c.env_steps,
-                (c.env_steps - e0) as f64 / dt,
-                c.episodes,
-                short(&record["success_d4rl"]),
-                short(&record["return"]),
-                (c.updates - u0) as f64 / dt,
-                record["policy_lag"].as_f64().unwrap_or(0.0),
-                if rate > 0.0 { format_duration(left / rate) } else { "-".into() },
-            );
-            last_counts = (c.macro_decisions, c.env_steps, c.updates);
-            last_log = Instant::now();
-            (lag_sum, lag_n) = (0, 0);
-            window = EpisodeWindow::default();
+            record["elapsed_s"] = book.started.elapsed().as_secs_f64().into();
+            book.metrics.write(&record)?;
+            progress_line(cfg, &st.counters, &record, &interval, book.since_log());
+            interval = Interval::new(&st.counters);
+            book.last_log = Instant::now();
         }
         if finishing {
             break;
         }
-        if last_checkpoint.elapsed() >= checkpoint_every {
-            save(&mut st, algo, &online, &rng)?;
-            last_checkpoint = Instant::now();
-        }
+        book.checkpoint_if_due(&mut st, algo, &online, &rng)?;
         if got == 0 {
             std::thread::sleep(Duration::from_micros(200));
         }
     }
-    save(&mut st, algo, &online, &rng)?;
+    book.save(&mut st, algo, &online, &rng)?;
     Ok(st.counters)
+}
+
+/// The loop state to start from: the checkpoint's (with the networks, optimiser
+/// moments and online replay restored into `algo` and `online`), or a fresh one.
+fn start_state(
+    cfg: &TrainConfig,
+    checkpoints: &Path,
+    algo: &mut dyn Algorithm,
+    online: &mut Replay,
+    resume: bool,
+) -> Result<(rand_chacha::ChaCha8Rng, LoopState), LearnerError> {
+    if !resume {
+        let rng = rand_chacha::ChaCha8Rng::seed_from_u64(cfg.run.seed);
+        let state = LoopState {
+            counters: LearnerCounters::default(),
+            rng: RngState::of(&rng),
+            offline_updates_done: 0,
+            online_updates: 0,
+            next_evaluation_at: cfg.train.eval_every_decisions,
+            best: None,
+            evaluations: Vec::new(),
+            next_generation: 0,
+            elapsed_s: 0.0,
+        };
+        return Ok((rng, state));
+    }
+    let saved = checkpoint::load(checkpoints)?;
+    algo.load_state(&saved.learner)?;
+    online.load_state(&saved.replay, "online")?;
+    tracing::info!(
+        "resumed at {} macro decisions, {} updates, {} episodes, {} online transitions in replay",
+        saved.state.counters.macro_decisions,
+        saved.state.counters.updates,
+        saved.state.counters.episodes,
+        online.len()
+    );
+    Ok((saved.state.rng.restore()?, saved.state))
+}
+
+/// The run folder's metrics, checkpoints and clocks.
+struct Bookkeeping<'a> {
+    run_dir: &'a Path,
+    checkpoints: std::path::PathBuf,
+    metrics: MetricsLog,
+    means: StatMeans,
+    started: Instant,
+    log_every: Duration,
+    last_log: Instant,
+    checkpoint_every: Duration,
+    last_checkpoint: Instant,
+}
+
+impl<'a> Bookkeeping<'a> {
+    fn open(cfg: &TrainConfig, run_dir: &'a Path) -> Result<Self, LearnerError> {
+        Ok(Self {
+            run_dir,
+            checkpoints: run_dir.join("checkpoints"),
+            metrics: MetricsLog::open(&run_dir.join("metrics.jsonl"))?,
+            means: StatMeans::default(),
+            started: Instant::now(),
+            log_every: Duration::from_secs_f64(cfg.log.interval_s),
+            last_log: Instant::now(),
+            checkpoint_every: Duration::from_secs_f64(cfg.train.checkpoint_every_minutes * 60.0),
+            last_checkpoint: Instant::now(),
+        })
+    }
+
+    /// Seconds since the last metrics line (at least 0.5: a final line right
+    /// after the last one would show meaningless rates).
+    fn since_log(&self) -> f64 {
+        self.last_log.elapsed().as_secs_f64().max(0.5)
+    }
+
+    fn save(
+        &mut self,
+        st: &mut LoopState,
+        algo: &dyn Algorithm,
+        online: &Replay,
+        rng: &rand_chacha::ChaCha8Rng,
+    ) -> Result<(), LearnerError> {
+        st.rng = RngState::of(rng);
+        st.elapsed_s = self.started.elapsed().as_secs_f64();
+        checkpoint::save(&self.checkpoints, algo, online, st)?;
+        if let Err(err) = crate::curves::write(self.run_dir) {
+            tracing::warn!("plots not written: {err}");
+        }
+        tracing::info!(
+            "checkpoint written ({} macro decisions, {} updates)",
+            st.counters.macro_decisions,
+            st.counters.updates
+        );
+        self.last_checkpoint = Instant::now();
+        Ok(())
+    }
+
+    fn checkpoint_if_due(
+        &mut self,
+        st: &mut LoopState,
+        algo: &dyn Algorithm,
+        online: &Replay,
+        rng: &rand_chacha::ChaCha8Rng,
+    ) -> Result<(), LearnerError> {
+        if self.last_checkpoint.elapsed() >= self.checkpoint_every {
+            self.save(st, algo, online, rng)?;
+        }
+        Ok(())
+    }
+}
+
+/// Offline stage (IQL): updates on the human data alone, before any acting.
+fn offline_stage(
+    book: &mut Bookkeeping<'_>,
+    algo: &mut dyn Algorithm,
+    online: &Replay,
+    human: &Replay,
+    rng: &mut rand_chacha::ChaCha8Rng,
+    st: &mut LoopState,
+    stop: &AtomicBool,
+) -> Result<(), LearnerError> {
+    let total = algo.offline_updates();
+    let mut last_count = st.offline_updates_done;
+    while st.offline_updates_done < total && !stop.load(Ordering::Relaxed) {
+        let data = Data { online, human };
+        let stats = algo.update(&data, rng).ok_or_else(|| {
+            LearnerError::NoData(format!(
+                "{} human transitions are fewer than one batch",
+                human.len()
+            ))
+        })?;
+        check_finite(&stats, "offline", st.offline_updates_done)?;
+        book.means.add(&stats);
+        st.offline_updates_done += 1;
+        st.counters.updates += 1;
+        if book.last_log.elapsed() >= book.log_every || st.offline_updates_done == total {
+            let dt = book.last_log.elapsed().as_secs_f64().max(1e-3);
+            let mut record = serde_json::json!({
+                "phase": "offline", "step": 0, "macro_decisions": 0, "offline_updates": st.offline_updates_done,
+                "updates": st.counters.updates, "elapsed_s": book.started.elapsed().as_secs_f64(),
+            });
+            book.means.drain_into(&mut record);
+            book.metrics.write(&record)?;
+            tracing::info!(
+                "offline updates {}/{} ({:.1}%) | critic loss {:.4} | policy loss {:.4} | {:.0} updates/s",
+                st.offline_updates_done,
+                total,
+                100.0 * st.offline_updates_done as f64 / total as f64,
+                record["critic_loss"].as_f64().unwrap_or(f64::NAN),
+                record["policy_loss"].as_f64().unwrap_or(f64::NAN),
+                (st.offline_updates_done - last_count) as f64 / dt,
+            );
+            book.last_log = Instant::now();
+            last_count = st.offline_updates_done;
+        }
+        book.checkpoint_if_due(st, algo, online, rng)?;
+    }
+    Ok(())
+}
+
+/// Counts one intact transition: per-actor order, generations, counters, lag.
+fn take_transition(
+    t: &himaq_common::messages::Transition,
+    st: &mut LoopState,
+    streams: &mut HashMap<u32, ActorStream>,
+    interval: &mut Interval,
+) {
+    check_order(streams, &mut st.counters, t);
+    let generation = (t.episode_id & ((1 << 40) - 1)) >> 24;
+    st.next_generation = st.next_generation.max(generation + 1);
+    *st.counters
+        .transitions_per_actor
+        .entry(t.actor_id)
+        .or_default() += 1;
+    let seen = st
+        .counters
+        .policy_version_per_actor
+        .entry(t.actor_id)
+        .or_default();
+    *seen = (*seen).max(t.policy_version);
+    st.counters.macro_decisions += 1;
+    st.counters.env_steps += u64::from(t.executed);
+    if t.policy_version > 0 {
+        interval.lag_sum += st.counters.weights_version.saturating_sub(t.policy_version);
+        interval.lag_count += 1;
+    }
+}
+
+/// Scores a finished (or cut short) evaluation round and keeps the best policy.
+fn close_round(
+    done: Round,
+    checkpoints: &Path,
+    algo: &dyn Algorithm,
+    st: &mut LoopState,
+) -> Result<Option<evaluation::EvaluationResult>, LearnerError> {
+    if !done.complete() {
+        tracing::warn!("an evaluation round ended short of its episodes (an actor restarted?)");
+    }
+    let Some(result) = done.result() else {
+        return Ok(None);
+    };
+    tracing::info!(
+        "evaluation at {} decisions: success {:.2} (D4RL), {:.2} (final step), return {:.1} over {} episodes",
+        result.macro_decisions, result.success_d4rl, result.success_final, result.mean_return, result.episodes
+    );
+    if st.best.as_ref().is_none_or(|best| result.beats(best)) {
+        checkpoint::save_best(checkpoints, algo.policy(), &done.params, &result)?;
+        st.best = Some(result.clone());
+    }
+    st.evaluations.push(result.clone());
+    Ok(Some(result))
+}
+
+/// Asks each actor for its share of a round's episodes with the weights just
+/// published, and schedules the next round.
+fn open_round(
+    cfg: &TrainConfig,
+    algo: &dyn Algorithm,
+    control: &transport::ControlSender,
+    st: &mut LoopState,
+) -> Result<Round, LearnerError> {
+    let params = algo.policy().flat_params();
+    let shares = evaluation::shares(cfg.train.eval_episodes, cfg.runtime.actors);
+    for (actor, &n) in shares.iter().enumerate() {
+        if n > 0 {
+            control.send(Control {
+                command: Control::EVALUATE,
+                target: actor as u32,
+                argument: n,
+            })?;
+        }
+    }
+    let round = Round::new(
+        st.counters.macro_decisions,
+        st.counters.weights_version,
+        params,
+        cfg.train.eval_episodes as u64,
+    );
+    while st.next_evaluation_at <= st.counters.macro_decisions {
+        st.next_evaluation_at += cfg.train.eval_every_decisions;
+    }
+    Ok(round)
+}
+
+/// The progress line a person watches.
+fn progress_line(
+    cfg: &TrainConfig,
+    c: &LearnerCounters,
+    record: &serde_json::Value,
+    interval: &Interval,
+    dt: f64,
+) {
+    let rate = (c.macro_decisions - interval.decisions_at_start) as f64 / dt;
+    let left = cfg.train.macro_decisions.saturating_sub(c.macro_decisions) as f64;
+    tracing::info!(
+        "decisions {}/{} ({:.1}%) | env steps {} ({:.0}/s) | episodes {} | success {} | return {} | updates {:.0}/s | lag {:.2} | eta {}",
+        c.macro_decisions,
+        cfg.train.macro_decisions,
+        100.0 * c.macro_decisions as f64 / cfg.train.macro_decisions as f64,
+        c.env_steps,
+        (c.env_steps - interval.env_steps_at_start) as f64 / dt,
+        c.episodes,
+        short(&record["success_d4rl"]),
+        short(&record["return"]),
+        (c.updates - interval.updates_at_start) as f64 / dt,
+        record["policy_lag"].as_f64().unwrap_or(0.0),
+        if rate > 0.0 { format_duration(left / rate) } else { "-".into() },
+    );
 }

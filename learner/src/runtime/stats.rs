@@ -2,8 +2,11 @@
 
 use himaq_common::messages::EpisodeSummary;
 
-use super::LearnerError;
+use super::{LearnerCounters, LearnerError};
 use crate::algos::UpdateStats;
+use crate::checkpoint::LoopState;
+use crate::evaluation::EvaluationResult;
+use crate::replay::Replay;
 
 /// Running means of the figures updates report, between two metrics lines.
 #[derive(Default)]
@@ -76,6 +79,71 @@ impl EpisodeWindow {
             mean(self.successes as f64),
             mean(self.finals as f64),
         ]
+    }
+}
+
+/// What happened since the last metrics line.
+pub(super) struct Interval {
+    pub(super) decisions_at_start: u64,
+    pub(super) env_steps_at_start: u64,
+    pub(super) updates_at_start: u64,
+    pub(super) episodes: EpisodeWindow,
+    /// Weights versions the transitions' policies were behind, summed.
+    pub(super) lag_sum: u64,
+    pub(super) lag_count: u64,
+    /// The evaluation round that ended in the interval, if one did.
+    pub(super) evaluation: Option<EvaluationResult>,
+}
+
+impl Interval {
+    pub(super) fn new(c: &LearnerCounters) -> Self {
+        Self {
+            decisions_at_start: c.macro_decisions,
+            env_steps_at_start: c.env_steps,
+            updates_at_start: c.updates,
+            episodes: EpisodeWindow::default(),
+            lag_sum: 0,
+            lag_count: 0,
+            evaluation: None,
+        }
+    }
+
+    /// The interval's metrics line (rates over `dt` seconds), less the update
+    /// means and the run's clock, which the loop adds.
+    pub(super) fn record(
+        &self,
+        st: &LoopState,
+        published: bool,
+        online: &Replay,
+        human: &Replay,
+        dt: f64,
+    ) -> serde_json::Value {
+        let c = &st.counters;
+        let [mean_return, success_d4rl, success_final] = self.episodes.means();
+        let mut record = serde_json::json!({
+            "phase": if published { "online" } else { "warmup" },
+            "step": c.macro_decisions, "macro_decisions": c.macro_decisions,
+            "env_steps": c.env_steps, "episodes": c.episodes, "updates": c.updates,
+            "offline_updates": st.offline_updates_done,
+            "evaluation_episodes": c.evaluation_episodes,
+            "return": mean_return, "success_d4rl": success_d4rl, "success_final": success_final,
+            "updates_per_s": (c.updates - self.updates_at_start) as f64 / dt,
+            "env_steps_per_s": (c.env_steps - self.env_steps_at_start) as f64 / dt,
+            "macro_decisions_per_s": (c.macro_decisions - self.decisions_at_start) as f64 / dt,
+            "policy_lag": if self.lag_count == 0 { 0.0 } else { self.lag_sum as f64 / self.lag_count as f64 },
+            "weights_version": c.weights_version,
+            "online_replay": online.len(), "human_replay": human.len(),
+            "corrupt_transitions": c.corrupt_transitions, "order_violations": c.order_violations,
+            "dropped_episodes": c.dropped_episodes, "transitions_per_actor": c.transitions_per_actor,
+            "policy_version_per_actor": c.policy_version_per_actor,
+        });
+        if let Some(e) = &self.evaluation {
+            record["eval_success_d4rl"] = e.success_d4rl.into();
+            record["eval_success_final"] = e.success_final.into();
+            record["eval_return"] = e.mean_return.into();
+            record["eval_episodes"] = e.episodes.into();
+        }
+        record
     }
 }
 
