@@ -6,10 +6,12 @@
 //! each of the m second points demands n/g, g = gcd(n, m)) and perturbed as Orden
 //! does (one more unit in n + 1 per first point), so flows are exact, no basis is
 //! degenerate and every pivot lowers the cost; the only rounding is in the costs.
-//! The basis is a spanning tree of the n + m points; each pivot brings in the cell
-//! with the most negative reduced cost in a block of cells (block search, as
-//! LEMON and POT do) and sends flow around the cycle it closes, then re-hangs the
-//! cut subtree, shifting its potentials rather than re-deriving them from costs.
+//! The basis is a spanning tree of the n + m points, kept with a preorder thread
+//! and subtree sizes (the structure LEMON's network simplex uses); each pivot
+//! brings in the cell with the most negative reduced cost in a block of cells
+//! (block search, as LEMON and POT do), sends flow around the cycle it closes,
+//! and moves the cut subtree as one stretch of the thread, shifting its
+//! potentials rather than re-deriving them from costs.
 //! The first basis is a greedy least-cost plan over each point's nearest
 //! candidates, completed by the north-west corner rule along the principal
 //! direction (on 200 x 810 points it saves about 10% of the pivots that a
@@ -142,107 +144,39 @@ impl UnionFind {
     }
 }
 
-const NIL: u32 = u32::MAX;
-
-/// The basic cells at each node as doubly linked lists in flat arrays, so the
-/// tree walks of every pivot stay in a few cache lines. Entry e (a basic cell)
-/// has slot 2e at its source and 2e + 1 at its sink.
-struct Incidence {
-    /// Per node, its first slot.
-    head: Vec<u32>,
-    /// Per slot, the next and previous slot at the same node, and the node at
-    /// the entry's other end.
-    next: Vec<u32>,
-    prev: Vec<u32>,
-    other: Vec<u32>,
-    /// Per entry, its cell.
-    cell: Vec<u32>,
-    free: Vec<u32>,
-}
-
-impl Incidence {
-    fn new(nodes: usize) -> Self {
-        Self {
-            head: vec![NIL; nodes],
-            next: Vec::with_capacity(2 * nodes),
-            prev: Vec::with_capacity(2 * nodes),
-            other: Vec::with_capacity(2 * nodes),
-            cell: Vec::with_capacity(nodes),
-            free: Vec::new(),
-        }
-    }
-
-    /// Adds the cell between `source` and `sink` (node indices), returning its entry.
-    fn insert(&mut self, source: usize, sink: usize, cell: usize) -> u32 {
-        let entry = match self.free.pop() {
-            Some(entry) => {
-                self.cell[entry as usize] = cell as u32;
-                entry
-            }
-            None => {
-                self.cell.push(cell as u32);
-                self.next.extend([NIL, NIL]);
-                self.prev.extend([NIL, NIL]);
-                self.other.extend([NIL, NIL]);
-                (self.cell.len() - 1) as u32
-            }
-        };
-        for (slot, (at, other)) in [(2 * entry, (source, sink)), (2 * entry + 1, (sink, source))] {
-            let s = slot as usize;
-            self.other[s] = other as u32;
-            self.prev[s] = NIL;
-            self.next[s] = self.head[at];
-            if self.head[at] != NIL {
-                self.prev[self.head[at] as usize] = slot;
-            }
-            self.head[at] = slot;
-        }
-        entry
-    }
-
-    fn remove(&mut self, entry: u32) {
-        for slot in [2 * entry, 2 * entry + 1] {
-            let s = slot as usize;
-            let (prev, next) = (self.prev[s], self.next[s]);
-            if next != NIL {
-                self.prev[next as usize] = prev;
-            }
-            if prev != NIL {
-                self.next[prev as usize] = next;
-            } else {
-                // The slot heads its node's list: the node is the other slot's `other`.
-                let at = self.other[(slot ^ 1) as usize] as usize;
-                self.head[at] = next;
-            }
-        }
-        self.free.push(entry);
-    }
-}
-
 /// The network simplex state. Nodes 0..n are the first set's points (sources),
 /// n..n+m the second's (sinks); a cell (i, j) is the arc i -> n + j.
+///
+/// The basis tree is kept as parent links plus a preorder thread: `thread` and
+/// `rev_thread` link the nodes in preorder (circularly), `last[x]` is the last
+/// node of x's subtree in that order and `size[x]` its node count. A subtree is
+/// then one stretch of the thread, so a pivot moves it by relinking its ends and
+/// re-threading the few nodes on the path it is re-rooted along, and shifts its
+/// potentials in one pass down the thread; `size` finds the cycle's apex without
+/// depths.
 struct Simplex<'a> {
     n: usize,
     m: usize,
     cost: &'a [f64],
-    /// Flow on each cell, by cell index i * m + j (zero off the basis).
+    /// Flow on each node's parent cell (every basic cell is one node's).
     flow: Vec<i64>,
-    /// The basic cells at each node.
-    incidence: Incidence,
     parent: Vec<usize>,
-    /// The basic cell to the parent, and its entry in `incidence`.
+    /// The basic cell to the parent.
     parent_cell: Vec<usize>,
-    parent_entry: Vec<u32>,
-    depth: Vec<usize>,
+    thread: Vec<usize>,
+    rev_thread: Vec<usize>,
+    last: Vec<usize>,
+    size: Vec<usize>,
     /// y_i + y_j = c_ij on every basic cell.
     potential: Vec<f64>,
     block: usize,
     cursor: usize,
     tolerance: f64,
-    /// Scratch reused by every pivot: the cycle's two sides and a DFS stack.
+    lowest_reduced: LowestReduced,
+    /// Scratch reused by every pivot: the cycle's two sides and the re-rooted path.
     from_j: Vec<usize>,
     from_i: Vec<usize>,
-    stack: Vec<usize>,
+    stem: Vec<usize>,
 }
 
 impl<'a> Simplex<'a> {
@@ -260,23 +194,26 @@ impl<'a> Simplex<'a> {
             n,
             m,
             cost,
-            flow: vec![0; n * m],
-            incidence: Incidence::new(nodes),
+            flow: vec![0; nodes],
             parent: vec![NONE; nodes],
             parent_cell: vec![NONE; nodes],
-            parent_entry: vec![NIL; nodes],
-            depth: vec![0; nodes],
+            thread: vec![NONE; nodes],
+            rev_thread: vec![NONE; nodes],
+            last: vec![NONE; nodes],
+            size: vec![1; nodes],
             potential: vec![0.0; nodes],
             // 2 sqrt(n m) (LEMON: sqrt(n m)): on 200 x 810 points the fastest of
             // 1-8 sqrt(n m); larger blocks save pivots but price more per pivot.
             block: (2.0 * ((n * m) as f64).sqrt()).ceil() as usize,
             cursor: 0,
             tolerance: 1e-12 * scale.max(1.0),
+            lowest_reduced: lowest_reduced_for_this_cpu(),
             from_j: Vec::new(),
             from_i: Vec::new(),
-            stack: Vec::new(),
+            stem: Vec::new(),
         };
-        s.initial_basis(supply, demand, order);
+        let cells = s.initial_basis(supply, demand, order);
+        s.build_tree(&cells);
         s
     }
 
@@ -284,12 +221,18 @@ impl<'a> Simplex<'a> {
     /// point's nearest candidates (every allocation exhausts a point, so its cells
     /// form a forest), the remainder by the north-west corner along the principal
     /// direction, then zero-flow cells joining the forest into a spanning tree.
-    fn initial_basis(&mut self, supply: &[i64], demand: &[i64], order: &(Vec<usize>, Vec<usize>)) {
+    /// Returns the basic cells and their flows.
+    fn initial_basis(
+        &mut self,
+        supply: &[i64],
+        demand: &[i64],
+        order: &(Vec<usize>, Vec<usize>),
+    ) -> Vec<(usize, i64)> {
         let (n, m) = (self.n, self.m);
         let mut left_supply = supply.to_vec();
         let mut left_demand = demand.to_vec();
         let mut components = UnionFind::new(n + m);
-        let mut cells = 0usize;
+        let mut basis = Vec::with_capacity(n + m - 1);
         // Candidates: each first-set point's nearest second-set points.
         let k = CANDIDATES.min(m);
         let mut candidates: Vec<(f64, usize)> = Vec::with_capacity(n * k);
@@ -307,11 +250,10 @@ impl<'a> Simplex<'a> {
             let (i, j) = (cell / m, cell % m);
             let amount = left_supply[i].min(left_demand[j]);
             if amount > 0 {
-                self.add_cell(i, j, amount);
+                basis.push((cell, amount));
                 components.union(i, n + j);
                 left_supply[i] -= amount;
                 left_demand[j] -= amount;
-                cells += 1;
             }
         }
         // What is left goes by the north-west corner over the points with mass
@@ -332,9 +274,8 @@ impl<'a> Simplex<'a> {
         while r < rows.len() && c < cols.len() {
             let (i, j) = (rows[r], cols[c]);
             let amount = left_supply[i].min(left_demand[j]);
-            self.add_cell(i, j, amount);
+            basis.push((i * m + j, amount));
             components.union(i, n + j);
-            cells += 1;
             left_supply[i] -= amount;
             left_demand[j] -= amount;
             if left_supply[i] == 0 {
@@ -348,58 +289,64 @@ impl<'a> Simplex<'a> {
         // Join the forest's trees with zero-flow cells: a spanning tree basis.
         for i in 0..n {
             for j in 0..m {
-                if cells == n + m - 1 {
+                if basis.len() == n + m - 1 {
                     break;
                 }
                 if components.find(i) != components.find(n + j) {
-                    self.add_cell(i, j, 0);
+                    basis.push((i * m + j, 0));
                     components.union(i, n + j);
-                    cells += 1;
                 }
             }
         }
-        self.hang_from(0, None);
+        basis
     }
 
-    fn add_cell(&mut self, i: usize, j: usize, amount: i64) {
-        let cell = i * self.m + j;
-        self.flow[cell] = amount;
-        self.incidence.insert(i, self.n + j, cell);
-    }
-
-    /// Parents and depths of the subtree hanging from `root` (whose own are
-    /// set). Without a `shift` the potentials are derived from the costs; with
-    /// one, the subtree's potentials move by `shift` (sources) and -`shift`
-    /// (sinks), which keeps y_i + y_j = c_ij on its cells without reading the
-    /// cost matrix.
-    fn hang_from(&mut self, root: usize, shift: Option<f64>) {
-        let n = self.n;
-        let mut stack = std::mem::take(&mut self.stack);
-        stack.clear();
-        stack.push(root);
+    /// Parents, potentials, thread, subtree ends and sizes of the basis tree
+    /// rooted at node 0, by one depth-first walk.
+    fn build_tree(&mut self, basis: &[(usize, i64)]) {
+        let (n, m) = (self.n, self.m);
+        let mut adjacent: Vec<Vec<(usize, usize, i64)>> = vec![Vec::new(); n + m];
+        for &(cell, flow) in basis {
+            let (i, j) = (cell / m, n + cell % m);
+            adjacent[i].push((j, cell, flow));
+            adjacent[j].push((i, cell, flow));
+        }
+        let mut preorder = Vec::with_capacity(n + m);
+        let mut stack = vec![0usize];
         while let Some(node) = stack.pop() {
-            let (up, depth) = (self.parent_entry[node], self.depth[node] + 1);
-            let mut slot = self.incidence.head[node];
-            while slot != NIL {
-                let (next, entry) = (self.incidence.other[slot as usize] as usize, slot >> 1);
-                slot = self.incidence.next[slot as usize];
-                if entry == up {
+            preorder.push(node);
+            for &(next, cell, flow) in &adjacent[node] {
+                if cell == self.parent_cell[node] {
                     continue;
                 }
-                let cell = self.incidence.cell[entry as usize] as usize;
                 self.parent[next] = node;
                 self.parent_cell[next] = cell;
-                self.parent_entry[next] = entry;
-                self.depth[next] = depth;
-                self.potential[next] = match shift {
-                    None => self.cost[cell] - self.potential[node],
-                    Some(shift) if next < n => self.potential[next] + shift,
-                    Some(shift) => self.potential[next] - shift,
-                };
+                self.flow[next] = flow;
+                self.potential[next] = self.cost[cell] - self.potential[node];
                 stack.push(next);
             }
         }
-        self.stack = stack;
+        debug_assert_eq!(preorder.len(), n + m, "the basis spans every point");
+        for (k, &node) in preorder.iter().enumerate() {
+            let next = preorder[(k + 1) % preorder.len()];
+            self.thread[node] = next;
+            self.rev_thread[next] = node;
+            self.last[node] = node;
+        }
+        // Children come after their parents: sizes and subtree ends bottom-up.
+        // Backwards, a node's first child met is its last in preorder, whose
+        // subtree's end is the node's.
+        let mut end_known = vec![false; n + m];
+        for &node in preorder.iter().rev() {
+            let up = self.parent[node];
+            if up != NONE {
+                self.size[up] += self.size[node];
+                if !end_known[up] {
+                    self.last[up] = self.last[node];
+                    end_known[up] = true;
+                }
+            }
+        }
     }
 
     /// The cell with the most negative reduced cost in the next block(s), if any.
@@ -420,7 +367,7 @@ impl<'a> Simplex<'a> {
                 let (ui, j0) = (self.potential[i], cell - i * m);
                 let costs = &self.cost[cell..row_end];
                 let sinks = &sink_potential[j0..j0 + costs.len()];
-                let (k, reduced) = lowest_reduced(costs, sinks, ui);
+                let (k, reduced) = (self.lowest_reduced)(costs, sinks, ui);
                 if reduced < best.1 {
                     best = (cell + k, reduced);
                 }
@@ -442,10 +389,12 @@ impl<'a> Simplex<'a> {
     }
 
     fn pivot(&mut self, entering: usize) {
-        let (i, j) = (entering / self.m, self.n + entering % self.m);
+        let n = self.n;
+        let (i, j) = (entering / self.m, n + entering % self.m);
         // The cycle: entering (+), then the tree path from j up to the apex and
         // down to i. Walking up from j, a sink's parent cell is traversed sink ->
         // source (-), a source's source -> sink (+); from i's side the opposite.
+        // An ancestor's subtree is larger, so the smaller side steps up.
         let (mut from_j, mut from_i) = (
             std::mem::take(&mut self.from_j),
             std::mem::take(&mut self.from_i),
@@ -454,7 +403,7 @@ impl<'a> Simplex<'a> {
         from_i.clear();
         let (mut u, mut v) = (j, i);
         while u != v {
-            if self.depth[u] >= self.depth[v] {
+            if self.size[u] < self.size[v] {
                 from_j.push(u);
                 u = self.parent[u];
             } else {
@@ -462,88 +411,203 @@ impl<'a> Simplex<'a> {
                 v = self.parent[v];
             }
         }
-        let n = self.n;
+        let apex = u;
         let minus_j = |node: usize| node >= n;
         let minus_i = |node: usize| node < n;
-        // The leaving cell: the first blocking one met going round from j (the
-        // perturbed masses make it unique, and theta > 0).
+        // The leaving cell: the blocking one (the perturbed masses make it
+        // unique, and theta > 0).
         let (mut cut, mut cut_on_j_side, mut theta) = (NONE, true, i64::MAX);
         for &node in &from_j {
-            let f = self.flow[self.parent_cell[node]];
+            let f = self.flow[node];
             if minus_j(node) && f < theta {
                 (cut, theta) = (node, f);
             }
         }
         for &node in &from_i {
-            let f = self.flow[self.parent_cell[node]];
+            let f = self.flow[node];
             if minus_i(node) && f < theta {
                 (cut, cut_on_j_side, theta) = (node, false, f);
             }
         }
         for &node in &from_j {
-            let cell = self.parent_cell[node];
-            self.flow[cell] += if minus_j(node) { -theta } else { theta };
+            self.flow[node] += if minus_j(node) { -theta } else { theta };
         }
         for &node in &from_i {
-            let cell = self.parent_cell[node];
-            self.flow[cell] += if minus_i(node) { -theta } else { theta };
+            self.flow[node] += if minus_i(node) { -theta } else { theta };
         }
         self.from_j = from_j;
         self.from_i = from_i;
-        // Swap the cells in the tree: cutting the leaving cell detaches the
-        // subtree below `cut`, which holds j if `cut` is on j's side, else i; the
-        // entering cell hangs it back from the other end.
-        self.flow[self.parent_cell[cut]] = 0;
-        self.incidence.remove(self.parent_entry[cut]);
+        // Cutting the leaving cell detaches the subtree below `cut`, which holds
+        // j if `cut` is on j's side, else i; the entering cell hangs it back,
+        // re-rooted at that end, from the other.
         let (inner, outer) = if cut_on_j_side { (j, i) } else { (i, j) };
-        self.flow[entering] = theta;
-        let entry = self.incidence.insert(i, j, entering);
         let potential = self.cost[entering] - self.potential[outer];
         let shift = if inner < n {
             potential - self.potential[inner]
         } else {
             self.potential[inner] - potential
         };
+        self.move_subtree(cut, inner, outer, apex, (entering, theta));
+        // Potentials of the moved subtree, one pass down its thread.
+        let mut node = inner;
+        for _ in 0..self.size[inner] {
+            self.potential[node] += if node < n { shift } else { -shift };
+            node = self.thread[node];
+        }
+    }
+
+    /// Detaches the subtree of `cut` and hangs it from `outer` by the cell
+    /// `entering`, re-rooted at `inner` (a node of the subtree): parents along
+    /// the re-rooting path, thread, subtree ends and sizes. `apex` is the
+    /// cycle's top, above which sizes do not change.
+    fn move_subtree(
+        &mut self,
+        cut: usize,
+        inner: usize,
+        outer: usize,
+        apex: usize,
+        (entering, theta): (usize, i64),
+    ) {
+        let mut stem = std::mem::take(&mut self.stem);
+        stem.clear();
+        let mut node = inner;
+        stem.push(node);
+        while node != cut {
+            node = self.parent[node];
+            stem.push(node);
+        }
+        let moved = self.size[cut];
+        let (cut_parent, cut_last) = (self.parent[cut], self.last[cut]);
+        let (before, after) = (self.rev_thread[cut], self.thread[cut_last]);
+
+        // The re-rooted subtree's preorder: inner's old subtree, then each stem
+        // node followed by what its old subtree holds besides the stem node below
+        // it. Stretches as (first, last) in the old thread, read before relinking.
+        let mut pieces: Vec<(usize, usize)> = Vec::with_capacity(2 * stem.len());
+        pieces.push((inner, self.last[inner]));
+        for w in stem.windows(2) {
+            let (below, at) = (w[0], w[1]);
+            pieces.push((at, self.rev_thread[below]));
+            if self.last[below] != self.last[at] {
+                pieces.push((self.thread[self.last[below]], self.last[at]));
+            }
+        }
+        let new_last = pieces.last().expect("inner's piece").1;
+        // New sizes along the stem: a stem node's new subtree is the moved one
+        // less the old subtree of the stem node below it.
+        for t in (1..stem.len()).rev() {
+            self.size[stem[t]] = moved - self.size[stem[t - 1]];
+        }
+        self.size[inner] = moved;
+        // The cut's cell leaves; the stem's cells now hang each node from the one
+        // below it; the entering cell, with its flow, hangs `inner` from `outer`.
+        for t in (1..stem.len()).rev() {
+            self.parent[stem[t]] = stem[t - 1];
+            self.parent_cell[stem[t]] = self.parent_cell[stem[t - 1]];
+            self.flow[stem[t]] = self.flow[stem[t - 1]];
+        }
         self.parent[inner] = outer;
         self.parent_cell[inner] = entering;
-        self.parent_entry[inner] = entry;
-        self.depth[inner] = self.depth[outer] + 1;
-        self.potential[inner] = potential;
-        self.hang_from(inner, Some(shift));
+        self.flow[inner] = theta;
+        for &s in &stem {
+            self.last[s] = new_last;
+        }
+        for w in pieces.windows(2) {
+            self.thread[w[0].1] = w[1].0;
+            self.rev_thread[w[1].0] = w[0].1;
+        }
+        self.stem = stem;
+
+        // Out of the old place: the thread skips the stretch; ancestors whose
+        // subtree ended with it end before it; ancestors below the apex shrink.
+        self.thread[before] = after;
+        self.rev_thread[after] = before;
+        let mut a = cut_parent;
+        while a != NONE && self.last[a] == cut_last {
+            self.last[a] = before;
+            a = self.parent[a];
+        }
+        let mut a = cut_parent;
+        while a != apex {
+            self.size[a] -= moved;
+            a = self.parent[a];
+        }
+        // Into the new place, right after `outer`: if `outer` is now a leaf, the
+        // subtrees that ended with it end with the moved one; ancestors below the
+        // apex grow.
+        let next = self.thread[outer];
+        self.thread[outer] = inner;
+        self.rev_thread[inner] = outer;
+        self.thread[new_last] = next;
+        self.rev_thread[next] = new_last;
+        if self.last[outer] == outer {
+            let mut a = outer;
+            while a != NONE && self.last[a] == outer {
+                self.last[a] = new_last;
+                a = self.parent[a];
+            }
+        }
+        let mut a = outer;
+        while a != apex {
+            self.size[a] += moved;
+            a = self.parent[a];
+        }
     }
 
     /// The cost of the final basis's flows for the unperturbed uniform masses
     /// (`supply` per source, `demand` per sink): each tree cell carries the net
-    /// mass of the subtree below it.
+    /// mass of the subtree below it, taken children first (reverse preorder).
     fn basis_cost(&self, supply: i64, demand: i64) -> f64 {
-        let (n, m) = (self.n, self.m);
-        let mut nodes: Vec<usize> = (0..n + m).collect();
-        nodes.sort_unstable_by_key(|&x| std::cmp::Reverse(self.depth[x]));
-        let mut net: Vec<i64> = (0..n + m)
+        let n = self.n;
+        let mut net: Vec<i64> = (0..n + self.m)
             .map(|x| if x < n { supply } else { -demand })
             .collect();
         let mut total = 0.0;
-        for &x in &nodes {
+        let root = 0;
+        let mut x = self.rev_thread[root];
+        while x != root {
             let up = self.parent[x];
-            if up == NONE {
-                continue;
-            }
             let flow = if x < n { net[x] } else { -net[x] };
             debug_assert!(flow >= 0, "an optimal basis carries no negative flow");
             total += flow as f64 * self.cost[self.parent_cell[x]];
             net[up] += net[x];
+            x = self.rev_thread[x];
         }
         total
     }
 }
 
-/// The position and value of min_k (costs[k] - ui - sinks[k]), in four
-/// independent lanes (branch-free selects the compiler can vectorise; one running
-/// minimum would be a chain of dependent compares).
+/// The position and value of min_k (costs[k] - ui - sinks[k]).
+type LowestReduced = fn(&[f64], &[f64], f64) -> (usize, f64);
+
+/// The fastest [`LowestReduced`] this CPU runs: the same code compiled for AVX2
+/// where the CPU has it (four f64 lanes per register instead of two), so the
+/// result is the same either way.
+fn lowest_reduced_for_this_cpu() -> LowestReduced {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        return |costs, sinks, ui| {
+            // SAFETY: the CPU was just found to support AVX2.
+            unsafe { lowest_reduced_avx2(costs, sinks, ui) }
+        };
+    }
+    lowest_reduced
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn lowest_reduced_avx2(costs: &[f64], sinks: &[f64], ui: f64) -> (usize, f64) {
+    lowest_reduced(costs, sinks, ui)
+}
+
+/// In eight independent lanes: branch-free selects the compiler can vectorise
+/// (one running minimum would be a chain of dependent compares).
+#[inline(always)]
 fn lowest_reduced(costs: &[f64], sinks: &[f64], ui: f64) -> (usize, f64) {
-    let mut value = [f64::INFINITY; 4];
-    let mut at = [0usize; 4];
-    let (cs, vs) = (costs.chunks_exact(4), sinks.chunks_exact(4));
+    const LANES: usize = 8;
+    let mut value = [f64::INFINITY; LANES];
+    let mut at = [0usize; LANES];
+    let (cs, vs) = (costs.chunks_exact(LANES), sinks.chunks_exact(LANES));
     let start = costs.len() - cs.remainder().len();
     let mut best = (NONE, f64::INFINITY);
     for (k, (&c, &v)) in cs.remainder().iter().zip(vs.remainder()).enumerate() {
@@ -553,17 +617,149 @@ fn lowest_reduced(costs: &[f64], sinks: &[f64], ui: f64) -> (usize, f64) {
         }
     }
     for (chunk, (c, v)) in cs.zip(vs).enumerate() {
-        for l in 0..4 {
+        for l in 0..LANES {
             let r = c[l] - ui - v[l];
             let lower = r < value[l];
             value[l] = if lower { r } else { value[l] };
-            at[l] = if lower { 4 * chunk + l } else { at[l] };
+            at[l] = if lower { LANES * chunk + l } else { at[l] };
         }
     }
-    for l in 0..4 {
+    for l in 0..LANES {
         if value[l] < best.1 || (value[l] == best.1 && at[l] < best.0) {
             best = (at[l], value[l]);
         }
     }
     best
+}
+
+#[cfg(test)]
+mod tests {
+    use rand::{Rng, SeedableRng};
+
+    use super::*;
+
+    impl Simplex<'_> {
+        /// Every invariant of the basis tree, the flows and the potentials.
+        fn check(&self, supply: &[i64], demand: &[i64]) {
+            let (n, m) = (self.n, self.m);
+            // The thread visits every node once, in an order where each subtree is
+            // the `size` nodes from its root to its `last`.
+            let mut order = vec![0usize];
+            while order.len() <= n + m {
+                let next = self.thread[*order.last().unwrap()];
+                if next == 0 {
+                    break;
+                }
+                order.push(next);
+            }
+            assert_eq!(order.len(), n + m, "the thread visits every node once");
+            let mut position = vec![0; n + m];
+            for (k, &x) in order.iter().enumerate() {
+                position[x] = k;
+                assert_eq!(
+                    self.rev_thread[self.thread[x]], x,
+                    "rev_thread mirrors thread"
+                );
+            }
+            let mut sizes = vec![1usize; n + m];
+            for &x in order.iter().rev() {
+                if self.parent[x] != NONE {
+                    sizes[self.parent[x]] += sizes[x];
+                }
+            }
+            for &x in &order {
+                assert_eq!(self.size[x], sizes[x], "size of {x}");
+                assert_eq!(
+                    position[self.last[x]],
+                    position[x] + sizes[x] - 1,
+                    "last of {x}"
+                );
+                let up = self.parent[x];
+                if up == NONE {
+                    assert_eq!(x, 0, "only the root has no parent");
+                    continue;
+                }
+                assert!(position[up] < position[x], "a parent precedes its child");
+                let cell = self.parent_cell[x];
+                let (i, j) = (cell / m, n + cell % m);
+                assert!(
+                    (i, j) == (x, up) || (i, j) == (up, x),
+                    "the parent cell joins them"
+                );
+                let residual = self.potential[i] + self.potential[j] - self.cost[cell];
+                assert!(
+                    residual.abs() < 1e-9,
+                    "potentials off by {residual} on {cell}"
+                );
+                assert!(self.flow[x] > 0, "perturbed flows stay positive");
+            }
+            let mut shipped = vec![0i64; n + m];
+            for x in 1..n + m {
+                let cell = self.parent_cell[x];
+                shipped[cell / m] += self.flow[x];
+                shipped[n + cell % m] += self.flow[x];
+            }
+            for i in 0..n {
+                assert_eq!(shipped[i], supply[i], "source {i} ships its supply");
+            }
+            for j in 0..m {
+                assert_eq!(shipped[n + j], demand[j], "sink {j} receives its demand");
+            }
+        }
+    }
+
+    /// Every pivot keeps the tree, flows and potentials consistent, on random
+    /// points and on a coarse grid (ties everywhere), and the result is optimal.
+    #[test]
+    fn pivots_keep_the_tree_consistent() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut total_pivots = 0;
+        for (n, m, dim, grid) in [
+            (23, 41, 3, false),
+            (30, 30, 2, true),
+            (40, 17, 2, true),
+            (1, 9, 2, false),
+        ] {
+            let mut points = |count: usize| -> Vec<f64> {
+                (0..count * dim)
+                    .map(|_| {
+                        if grid {
+                            rng.gen_range(0..3) as f64
+                        } else {
+                            rng.gen_range(-1.0..1.0)
+                        }
+                    })
+                    .collect()
+            };
+            let (a, b) = (points(n), points(m));
+            let cost = cost_matrix(&a, &b, dim, n, m);
+            let g = gcd(n, m);
+            let (supply, demand) = ((m / g) as i64, (n / g) as i64);
+            let order = initial_order(&a, &b, dim, n, m);
+            let supplies = vec![(n as i64 + 1) * supply + 1; n];
+            let mut demands = vec![(n as i64 + 1) * demand; m];
+            demands[order.1[m - 1]] += n as i64;
+            let mut simplex = Simplex::new(n, m, &cost, &supplies, &demands, &order);
+            simplex.check(&supplies, &demands);
+            let mut pivots = 0;
+            while let Some(cell) = simplex.entering() {
+                simplex.pivot(cell);
+                simplex.check(&supplies, &demands);
+                pivots += 1;
+                assert!(pivots < 100 * (n + m), "no end to the pivots");
+            }
+            // Optimal: no cell has a negative reduced cost.
+            for i in 0..n {
+                for j in 0..m {
+                    let reduced = cost[i * m + j] - simplex.potential[i] - simplex.potential[n + j];
+                    assert!(
+                        reduced > -1e-9,
+                        "cell ({i}, {j}) could still improve: {reduced}"
+                    );
+                }
+            }
+            total_pivots += pivots;
+        }
+        assert!(total_pivots > 50, "the cases pivot ({total_pivots})");
+    }
 }
