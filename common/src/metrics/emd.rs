@@ -47,35 +47,47 @@ fn gcd(a: usize, b: usize) -> usize {
     }
 }
 
+/// Euclidean distances, row i * m + j between a's point i and b's point j.
 fn cost_matrix(a: &[f64], b: &[f64], dim: usize, n: usize, m: usize) -> Vec<f64> {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU was just found to support AVX2.
+        return unsafe { cost_matrix_avx2(a, b, dim, n, m) };
+    }
+    cost_matrix_lanes(a, b, dim, n, m)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn cost_matrix_avx2(a: &[f64], b: &[f64], dim: usize, n: usize, m: usize) -> Vec<f64> {
+    cost_matrix_lanes(a, b, dim, n, m)
+}
+
+/// With b transposed (dim x m), each row of costs is summed one coordinate at a
+/// time over all of b's points: contiguous loops the compiler vectorises, each
+/// distance still summed over the coordinates in order (the same result on
+/// every CPU).
+#[inline(always)]
+fn cost_matrix_lanes(a: &[f64], b: &[f64], dim: usize, n: usize, m: usize) -> Vec<f64> {
+    let mut transposed = vec![0.0; dim * m];
+    for (j, point) in b.chunks_exact(dim).enumerate() {
+        for (d, &v) in point.iter().enumerate() {
+            transposed[d * m + j] = v;
+        }
+    }
     let mut cost = vec![0.0; n * m];
-    for i in 0..n {
-        let x = &a[i * dim..(i + 1) * dim];
-        for (j, c) in cost[i * m..(i + 1) * m].iter_mut().enumerate() {
-            *c = squared_distance(x, &b[j * dim..(j + 1) * dim]).sqrt();
+    for (row, x) in cost.chunks_exact_mut(m).zip(a.chunks_exact(dim)) {
+        for (&xd, column) in x.iter().zip(transposed.chunks_exact(m)) {
+            for (c, &y) in row.iter_mut().zip(column) {
+                let t = xd - y;
+                *c += t * t;
+            }
+        }
+        for c in row.iter_mut() {
+            *c = c.sqrt();
         }
     }
     cost
-}
-
-/// Four partial sums side by side, so the compiler can use vector lanes (a
-/// single running sum would have to add in order).
-fn squared_distance(x: &[f64], y: &[f64]) -> f64 {
-    let mut lanes = [0.0f64; 4];
-    let (xs, ys) = (x.chunks_exact(4), y.chunks_exact(4));
-    let tail: f64 = xs
-        .remainder()
-        .iter()
-        .zip(ys.remainder())
-        .map(|(p, q)| (p - q) * (p - q))
-        .sum();
-    for (p, q) in xs.zip(ys) {
-        for l in 0..4 {
-            let d = p[l] - q[l];
-            lanes[l] += d * d;
-        }
-    }
-    (lanes[0] + lanes[1]) + (lanes[2] + lanes[3]) + tail
 }
 
 /// Both sets' indices sorted along the leading principal direction of their union
@@ -448,9 +460,16 @@ impl<'a> Simplex<'a> {
             self.potential[inner] - potential
         };
         self.move_subtree(cut, inner, outer, apex, (entering, theta));
-        // Potentials of the moved subtree, one pass down its thread.
-        let mut node = inner;
-        for _ in 0..self.size[inner] {
+        // Potentials: the moved subtree's shift by `shift`, or, what prices the
+        // same, the rest of the tree's by -`shift`: whichever has fewer nodes,
+        // in one pass down the thread.
+        let (moved, total) = (self.size[inner], n + self.m);
+        let (mut node, count, shift) = if 2 * moved <= total {
+            (inner, moved, shift)
+        } else {
+            (self.thread[self.last[inner]], total - moved, -shift)
+        };
+        for _ in 0..count {
             self.potential[node] += if node < n { shift } else { -shift };
             node = self.thread[node];
         }
