@@ -12,10 +12,8 @@
 //! (block search, as LEMON and POT do), sends flow around the cycle it closes,
 //! and moves the cut subtree as one stretch of the thread, shifting its
 //! potentials rather than re-deriving them from costs.
-//! The first basis is a greedy least-cost plan over each point's nearest
-//! candidates, completed by the north-west corner rule along the principal
-//! direction (on 200 x 810 points it saves about 10% of the pivots that a
-//! north-west corner start needs).
+//! The first basis is the north-west corner rule along the principal direction
+//! (a greedy least-cost start saved pivots but not time).
 
 use super::{steps, MetricError};
 
@@ -132,29 +130,6 @@ fn initial_order(a: &[f64], b: &[f64], dim: usize, n: usize, m: usize) -> (Vec<u
 }
 
 const NONE: usize = usize::MAX;
-/// Nearest candidates per point for the greedy first basis.
-const CANDIDATES: usize = 24;
-
-struct UnionFind(Vec<usize>);
-
-impl UnionFind {
-    fn new(n: usize) -> Self {
-        Self((0..n).collect())
-    }
-
-    fn find(&mut self, mut x: usize) -> usize {
-        while self.0[x] != x {
-            self.0[x] = self.0[self.0[x]];
-            x = self.0[x];
-        }
-        x
-    }
-
-    fn union(&mut self, a: usize, b: usize) {
-        let (ra, rb) = (self.find(a), self.find(b));
-        self.0[ra] = rb;
-    }
-}
 
 /// The network simplex state. Nodes 0..n are the first set's points (sources),
 /// n..n+m the second's (sinks); a cell (i, j) is the arc i -> n + j.
@@ -185,10 +160,12 @@ struct Simplex<'a> {
     cursor: usize,
     tolerance: f64,
     lowest_reduced: LowestReduced,
-    /// Scratch reused by every pivot: the cycle's two sides and the re-rooted path.
+    /// Scratch reused by every pivot: the cycle's two sides, the re-rooted path
+    /// and the thread stretches it is re-threaded from.
     from_j: Vec<usize>,
     from_i: Vec<usize>,
     stem: Vec<usize>,
+    pieces: Vec<(usize, usize)>,
 }
 
 impl<'a> Simplex<'a> {
@@ -223,71 +200,33 @@ impl<'a> Simplex<'a> {
             from_j: Vec::new(),
             from_i: Vec::new(),
             stem: Vec::new(),
+            pieces: Vec::new(),
         };
         let cells = s.initial_basis(supply, demand, order);
         s.build_tree(&cells);
         s
     }
 
-    /// A first basis close to the optimum: the greedy "least cost" plan over each
-    /// point's nearest candidates (every allocation exhausts a point, so its cells
-    /// form a forest), the remainder by the north-west corner along the principal
-    /// direction, then zero-flow cells joining the forest into a spanning tree.
-    /// Returns the basic cells and their flows.
+    /// The first basis: the north-west corner rule over both sets sorted along
+    /// the principal direction, so early allocations pair points that lie alike.
+    /// Every allocation exhausts one point (both only at the end: the perturbed
+    /// masses never tie), so its n + m - 1 cells form a spanning tree. Returns
+    /// the basic cells and their flows.
     fn initial_basis(
         &mut self,
         supply: &[i64],
         demand: &[i64],
-        order: &(Vec<usize>, Vec<usize>),
+        (rows, cols): &(Vec<usize>, Vec<usize>),
     ) -> Vec<(usize, i64)> {
         let (n, m) = (self.n, self.m);
         let mut left_supply = supply.to_vec();
         let mut left_demand = demand.to_vec();
-        let mut components = UnionFind::new(n + m);
         let mut basis = Vec::with_capacity(n + m - 1);
-        // Candidates: each first-set point's nearest second-set points.
-        let k = CANDIDATES.min(m);
-        let mut candidates: Vec<(f64, usize)> = Vec::with_capacity(n * k);
-        let mut row: Vec<(f64, usize)> = Vec::with_capacity(m);
-        for i in 0..n {
-            row.clear();
-            row.extend((0..m).map(|j| (self.cost[i * m + j], j)));
-            if k < m {
-                row.select_nth_unstable_by(k, |a, b| a.0.total_cmp(&b.0));
-            }
-            candidates.extend(row[..k].iter().map(|&(c, j)| (c, i * m + j)));
-        }
-        candidates.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
-        for &(_, cell) in &candidates {
-            let (i, j) = (cell / m, cell % m);
-            let amount = left_supply[i].min(left_demand[j]);
-            if amount > 0 {
-                basis.push((cell, amount));
-                components.union(i, n + j);
-                left_supply[i] -= amount;
-                left_demand[j] -= amount;
-            }
-        }
-        // What is left goes by the north-west corner over the points with mass
-        // left. Every allocation here too exhausts a point, so no cycle closes.
-        let rows: Vec<usize> = order
-            .0
-            .iter()
-            .copied()
-            .filter(|&i| left_supply[i] > 0)
-            .collect();
-        let cols: Vec<usize> = order
-            .1
-            .iter()
-            .copied()
-            .filter(|&j| left_demand[j] > 0)
-            .collect();
         let (mut r, mut c) = (0, 0);
-        while r < rows.len() && c < cols.len() {
+        while r < n && c < m {
             let (i, j) = (rows[r], cols[c]);
             let amount = left_supply[i].min(left_demand[j]);
             basis.push((i * m + j, amount));
-            components.union(i, n + j);
             left_supply[i] -= amount;
             left_demand[j] -= amount;
             if left_supply[i] == 0 {
@@ -297,19 +236,7 @@ impl<'a> Simplex<'a> {
                 c += 1;
             }
         }
-        debug_assert!(left_supply.iter().all(|&v| v == 0) && left_demand.iter().all(|&v| v == 0));
-        // Join the forest's trees with zero-flow cells: a spanning tree basis.
-        for i in 0..n {
-            for j in 0..m {
-                if basis.len() == n + m - 1 {
-                    break;
-                }
-                if components.find(i) != components.find(n + j) {
-                    basis.push((i * m + j, 0));
-                    components.union(i, n + j);
-                }
-            }
-        }
+        debug_assert_eq!(basis.len(), n + m - 1, "a non-degenerate first basis");
         basis
     }
 
@@ -502,7 +429,8 @@ impl<'a> Simplex<'a> {
         // The re-rooted subtree's preorder: inner's old subtree, then each stem
         // node followed by what its old subtree holds besides the stem node below
         // it. Stretches as (first, last) in the old thread, read before relinking.
-        let mut pieces: Vec<(usize, usize)> = Vec::with_capacity(2 * stem.len());
+        let mut pieces = std::mem::take(&mut self.pieces);
+        pieces.clear();
         pieces.push((inner, self.last[inner]));
         for w in stem.windows(2) {
             let (below, at) = (w[0], w[1]);
@@ -536,6 +464,7 @@ impl<'a> Simplex<'a> {
             self.rev_thread[w[1].0] = w[0].1;
         }
         self.stem = stem;
+        self.pieces = pieces;
 
         // Out of the old place: the thread skips the stretch; ancestors whose
         // subtree ended with it end before it; ancestors below the apex shrink.
