@@ -10,8 +10,9 @@
 //! and subtree sizes (the structure LEMON's network simplex uses); each pivot
 //! brings in the cell with the most negative reduced cost in a block of cells
 //! (block search, as LEMON and POT do), sends flow around the cycle it closes,
-//! and moves the cut subtree as one stretch of the thread, shifting its
-//! potentials rather than re-deriving them from costs.
+//! and moves the cut subtree as one stretch of the thread, shifting the
+//! potentials of that subtree or of the rest, whichever is smaller, rather than
+//! re-deriving them from costs.
 //! The first basis is the north-west corner rule along the principal direction
 //! (a greedy least-cost start saved pivots but not time).
 
@@ -138,7 +139,7 @@ const NONE: usize = usize::MAX;
 /// `rev_thread` link the nodes in preorder (circularly), `last[x]` is the last
 /// node of x's subtree in that order and `size[x]` its node count. A subtree is
 /// then one stretch of the thread, so a pivot moves it by relinking its ends and
-/// re-threading the few nodes on the path it is re-rooted along, and shifts its
+/// re-threading the few nodes on the path it is re-rooted along, and shifts
 /// potentials in one pass down the thread; `size` finds the cycle's apex without
 /// depths.
 struct Simplex<'a> {
@@ -192,7 +193,8 @@ impl<'a> Simplex<'a> {
             size: vec![1; nodes],
             potential: vec![0.0; nodes],
             // 2 sqrt(n m) (LEMON: sqrt(n m)): on 200 x 810 points the fastest of
-            // 1-8 sqrt(n m); larger blocks save pivots but price more per pivot.
+            // 1, 2, 4 and 8 sqrt(n m); larger blocks save pivots but price more
+            // per pivot.
             block: (2.0 * ((n * m) as f64).sqrt()).ceil() as usize,
             cursor: 0,
             tolerance: 1e-12 * scale.max(1.0),
