@@ -102,9 +102,8 @@ pub fn run(
         resume,
     } = inputs;
     let mut online = Replay::new(cfg.train.replay_capacity, shape.obs_dim);
-    let mut book = Bookkeeping::open(cfg, run_dir)?;
-    let (mut rng, mut st) = start_state(cfg, &book.checkpoints, algo, &mut online, resume)?;
-    book.started = Instant::now() - Duration::from_secs_f64(st.elapsed_s);
+    let checkpoints = run_dir.join("checkpoints");
+    let (mut rng, mut st) = start_state(cfg, &checkpoints, algo, &mut online, resume)?;
     // The human half of RLPD's batches, or IQL's offline data, must exist.
     if human.is_empty() && cfg.train.algo != AlgorithmName::Sac {
         return Err(LearnerError::NoData(format!(
@@ -112,6 +111,7 @@ pub fn run(
             cfg.train.algo.name()
         )));
     }
+    let mut book = Bookkeeping::open(cfg, run_dir, checkpoints, st.elapsed_s)?;
     let node = transport::node("learner")?;
     let transitions = transport::TransitionReceiver::new(&node, run_id, &shape)?;
     let weights = transport::WeightsSender::new(&node, run_id, &shape)?;
@@ -337,13 +337,20 @@ struct Bookkeeping<'a> {
 }
 
 impl<'a> Bookkeeping<'a> {
-    fn open(cfg: &TrainConfig, run_dir: &'a Path) -> Result<Self, LearnerError> {
+    /// `elapsed_s`: the run's time before this process (a resumed run's clock
+    /// goes on).
+    fn open(
+        cfg: &TrainConfig,
+        run_dir: &'a Path,
+        checkpoints: std::path::PathBuf,
+        elapsed_s: f64,
+    ) -> Result<Self, LearnerError> {
         Ok(Self {
             run_dir,
-            checkpoints: run_dir.join("checkpoints"),
+            checkpoints,
             metrics: MetricsLog::open(&run_dir.join("metrics.jsonl"))?,
             means: StatMeans::default(),
-            started: Instant::now(),
+            started: Instant::now() - Duration::from_secs_f64(elapsed_s),
             log_every: Duration::from_secs_f64(cfg.log.interval_s),
             last_log: Instant::now(),
             checkpoint_every: Duration::from_secs_f64(cfg.train.checkpoint_every_minutes * 60.0),
