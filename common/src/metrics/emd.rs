@@ -160,7 +160,6 @@ struct Simplex<'a> {
     block: usize,
     cursor: usize,
     tolerance: f64,
-    lowest_reduced: LowestReduced,
     /// Scratch reused by every pivot: the cycle's two sides, the re-rooted path
     /// and the thread stretches it is re-threaded from.
     from_j: Vec<usize>,
@@ -198,7 +197,6 @@ impl<'a> Simplex<'a> {
             block: (2.0 * ((n * m) as f64).sqrt()).ceil() as usize,
             cursor: 0,
             tolerance: 1e-12 * scale.max(1.0),
-            lowest_reduced: lowest_reduced_for_this_cpu(),
             from_j: Vec::new(),
             from_i: Vec::new(),
             stem: Vec::new(),
@@ -308,7 +306,7 @@ impl<'a> Simplex<'a> {
                 let (ui, j0) = (self.potential[i], cell - i * m);
                 let costs = &self.cost[cell..row_end];
                 let sinks = &sink_potential[j0..j0 + costs.len()];
-                let (k, reduced) = (self.lowest_reduced)(costs, sinks, ui);
+                let (k, reduced) = lowest_reduced(costs, sinks, ui);
                 if reduced < best.1 {
                     best = (cell + k, reduced);
                 }
@@ -527,33 +525,28 @@ impl<'a> Simplex<'a> {
     }
 }
 
-/// The position and value of min_k (costs[k] - ui - sinks[k]).
-type LowestReduced = fn(&[f64], &[f64], f64) -> (usize, f64);
-
-/// The fastest [`LowestReduced`] this CPU runs: the same code compiled for AVX2
-/// where the CPU has it (four f64 lanes per register instead of two), so the
-/// result is the same either way.
-fn lowest_reduced_for_this_cpu() -> LowestReduced {
+/// The position and value of min_k (costs[k] - ui - sinks[k]): the same code
+/// compiled for AVX2 where the CPU has it (four f64 lanes per register instead
+/// of two; the detection is cached), so the result is the same either way.
+fn lowest_reduced(costs: &[f64], sinks: &[f64], ui: f64) -> (usize, f64) {
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") {
-        return |costs, sinks, ui| {
-            // SAFETY: the CPU was just found to support AVX2.
-            unsafe { lowest_reduced_avx2(costs, sinks, ui) }
-        };
+        // SAFETY: the CPU was just found to support AVX2.
+        return unsafe { lowest_reduced_avx2(costs, sinks, ui) };
     }
-    lowest_reduced
+    lowest_reduced_lanes(costs, sinks, ui)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn lowest_reduced_avx2(costs: &[f64], sinks: &[f64], ui: f64) -> (usize, f64) {
-    lowest_reduced(costs, sinks, ui)
+    lowest_reduced_lanes(costs, sinks, ui)
 }
 
 /// In eight independent lanes: branch-free selects the compiler can vectorise
 /// (one running minimum would be a chain of dependent compares).
 #[inline(always)]
-fn lowest_reduced(costs: &[f64], sinks: &[f64], ui: f64) -> (usize, f64) {
+fn lowest_reduced_lanes(costs: &[f64], sinks: &[f64], ui: f64) -> (usize, f64) {
     const LANES: usize = 8;
     let mut value = [f64::INFINITY; LANES];
     let mut at = [0usize; LANES];
