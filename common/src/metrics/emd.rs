@@ -12,7 +12,8 @@
 //! (block search, as LEMON and POT do), sends flow around the cycle it closes,
 //! and moves the cut subtree as one stretch of the thread, shifting the
 //! potentials of that subtree or of the rest, whichever is smaller, rather than
-//! re-deriving them from costs.
+//! re-deriving them from costs. Potentials are kept as heights (a sink's is its
+//! dual value negated), so a shift adds one amount to every node it touches.
 //! The first basis is the north-west corner rule along the principal direction
 //! (a greedy least-cost start saved pivots but not time).
 
@@ -140,7 +141,7 @@ const NONE: usize = usize::MAX;
 /// node of x's subtree in that order and `size[x]` its node count. A subtree is
 /// then one stretch of the thread, so a pivot moves it by relinking its ends and
 /// re-threading the few nodes on the path it is re-rooted along, and shifts
-/// potentials in one pass down the thread; `size` finds the cycle's apex without
+/// heights in one pass along the thread; `size` finds the cycle's apex without
 /// depths.
 struct Simplex<'a> {
     n: usize,
@@ -155,8 +156,11 @@ struct Simplex<'a> {
     rev_thread: Vec<usize>,
     last: Vec<usize>,
     size: Vec<usize>,
-    /// y_i + y_j = c_ij on every basic cell.
-    potential: Vec<f64>,
+    /// Heights: h_i - h_j = c_ij on every basic cell (source i, sink j). A
+    /// source's height is its dual potential, a sink's the negated one, so the
+    /// reduced cost of a cell is c_ij - h_i + h_j and re-hanging a subtree
+    /// shifts all its heights by the same amount.
+    height: Vec<f64>,
     block: usize,
     cursor: usize,
     tolerance: f64,
@@ -190,7 +194,7 @@ impl<'a> Simplex<'a> {
             rev_thread: vec![NONE; nodes],
             last: vec![NONE; nodes],
             size: vec![1; nodes],
-            potential: vec![0.0; nodes],
+            height: vec![0.0; nodes],
             // 2 sqrt(n m) (LEMON: sqrt(n m)): on 200 x 810 points the fastest of
             // 1, 2, 4 and 8 sqrt(n m); larger blocks save pivots but price more
             // per pivot.
@@ -240,7 +244,7 @@ impl<'a> Simplex<'a> {
         basis
     }
 
-    /// Parents, potentials, thread, subtree ends and sizes of the basis tree
+    /// Parents, heights, thread, subtree ends and sizes of the basis tree
     /// rooted at node 0, by one depth-first walk.
     fn build_tree(&mut self, basis: &[(usize, i64)]) {
         let (n, m) = (self.n, self.m);
@@ -261,7 +265,11 @@ impl<'a> Simplex<'a> {
                 self.parent[next] = node;
                 self.parent_cell[next] = cell;
                 self.flow[next] = flow;
-                self.potential[next] = self.cost[cell] - self.potential[node];
+                self.height[next] = if next < n {
+                    self.height[node] + self.cost[cell]
+                } else {
+                    self.height[node] - self.cost[cell]
+                };
                 stack.push(next);
             }
         }
@@ -290,25 +298,33 @@ impl<'a> Simplex<'a> {
 
     /// The cell with the most negative reduced cost in the next block(s), if any.
     /// Blocks run along rows (the cursor is a cell index), so each row's
-    /// potential is read once and the inner loop is a plain slice scan.
+    /// height is read once and the inner loop is a plain slice scan: the least
+    /// c_ij + h_j of a row segment first, then, only when it beats the best so
+    /// far, where it is (within the strip that holds it).
     fn entering(&mut self) -> Option<usize> {
         let (n, m) = (self.n, self.m);
         let cells = n * m;
         let mut best = (NONE, -self.tolerance);
         let mut scanned = 0;
-        let sink_potential = &self.potential[n..];
+        let sink_height = &self.height[n..];
         while scanned < cells {
             let end = (self.cursor + self.block).min(cells);
             let mut cell = self.cursor;
             while cell < end {
                 let i = cell / m;
                 let row_end = end.min((i + 1) * m);
-                let (ui, j0) = (self.potential[i], cell - i * m);
+                let (hi, j0) = (self.height[i], cell - i * m);
                 let costs = &self.cost[cell..row_end];
-                let sinks = &sink_potential[j0..j0 + costs.len()];
-                let (k, reduced) = lowest_reduced(costs, sinks, ui);
-                if reduced < best.1 {
-                    best = (cell + k, reduced);
+                let sinks = &sink_height[j0..j0 + costs.len()];
+                let (lowest, strip) = lowest_sum(costs, sinks);
+                if lowest - hi < best.1 {
+                    let k = strip
+                        + costs[strip..]
+                            .iter()
+                            .zip(&sinks[strip..])
+                            .position(|(&c, &h)| c + h == lowest)
+                            .expect("the least sum is in its strip");
+                    best = (cell + k, lowest - hi);
                 }
                 cell = row_end;
             }
@@ -380,25 +396,35 @@ impl<'a> Simplex<'a> {
         // j if `cut` is on j's side, else i; the entering cell hangs it back,
         // re-rooted at that end, from the other.
         let (inner, outer) = if cut_on_j_side { (j, i) } else { (i, j) };
-        let potential = self.cost[entering] - self.potential[outer];
+        // The entering cell must price at zero: h_i - h_j = c_ij.
         let shift = if inner < n {
-            potential - self.potential[inner]
+            self.cost[entering] + self.height[outer] - self.height[inner]
         } else {
-            self.potential[inner] - potential
+            self.height[outer] - self.cost[entering] - self.height[inner]
         };
         self.move_subtree(cut, inner, outer, apex, (entering, theta));
-        // Potentials: the moved subtree's shift by `shift`, or, what prices the
-        // same, the rest of the tree's by -`shift`: whichever has fewer nodes,
-        // in one pass down the thread.
+        // Heights: the moved subtree's shift by `shift`, or, what prices the
+        // same, the rest of the tree's by -`shift`: whichever has fewer nodes.
+        // The stretch is walked from both ends at once: each step waits on a
+        // thread load, so two independent walks overlap.
         let (moved, total) = (self.size[inner], n + self.m);
-        let (mut node, count, shift) = if 2 * moved <= total {
-            (inner, moved, shift)
+        let (first, end, count, shift) = if 2 * moved <= total {
+            (inner, self.last[inner], moved, shift)
         } else {
-            (self.thread[self.last[inner]], total - moved, -shift)
+            let after = self.thread[self.last[inner]];
+            (after, self.rev_thread[inner], total - moved, -shift)
         };
-        for _ in 0..count {
-            self.potential[node] += if node < n { shift } else { -shift };
-            node = self.thread[node];
+        let height = &mut self.height[..];
+        let (thread, rev_thread) = (&self.thread[..], &self.rev_thread[..]);
+        let (mut x, mut y) = (first, end);
+        for _ in 0..count / 2 {
+            height[x] += shift;
+            height[y] += shift;
+            x = thread[x];
+            y = rev_thread[y];
+        }
+        if count % 2 == 1 {
+            height[x] += shift;
         }
     }
 
@@ -525,51 +551,54 @@ impl<'a> Simplex<'a> {
     }
 }
 
-/// The position and value of min_k (costs[k] - ui - sinks[k]): the same code
-/// compiled for AVX2 where the CPU has it (four f64 lanes per register instead
-/// of two; the detection is cached), so the result is the same either way.
-fn lowest_reduced(costs: &[f64], sinks: &[f64], ui: f64) -> (usize, f64) {
+/// The least costs[k] + sinks[k] and where the strip of [`STRIP`] cells that
+/// first holds it starts: the same code compiled for AVX2 where the CPU has it
+/// (four f64 lanes per register instead of two; the detection is cached), so
+/// the result is the same either way.
+fn lowest_sum(costs: &[f64], sinks: &[f64]) -> (f64, usize) {
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU was just found to support AVX2.
-        return unsafe { lowest_reduced_avx2(costs, sinks, ui) };
+        return unsafe { lowest_sum_avx2(costs, sinks) };
     }
-    lowest_reduced_lanes(costs, sinks, ui)
+    lowest_sum_lanes(costs, sinks)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn lowest_reduced_avx2(costs: &[f64], sinks: &[f64], ui: f64) -> (usize, f64) {
-    lowest_reduced_lanes(costs, sinks, ui)
+unsafe fn lowest_sum_avx2(costs: &[f64], sinks: &[f64]) -> (f64, usize) {
+    lowest_sum_lanes(costs, sinks)
 }
 
-/// In eight independent lanes: branch-free selects the compiler can vectorise
-/// (one running minimum would be a chain of dependent compares).
+/// Cells per strip: the minimum is taken per strip, so finding where it lies
+/// rescans one strip rather than the row.
+const STRIP: usize = 64;
+
+/// Minima in eight independent lanes (one running minimum would be a chain of
+/// dependent compares), with branch-free selects the compiler vectorises.
 #[inline(always)]
-fn lowest_reduced_lanes(costs: &[f64], sinks: &[f64], ui: f64) -> (usize, f64) {
+fn lowest_sum_lanes(costs: &[f64], sinks: &[f64]) -> (f64, usize) {
     const LANES: usize = 8;
-    let mut value = [f64::INFINITY; LANES];
-    let mut at = [0usize; LANES];
-    let (cs, vs) = (costs.chunks_exact(LANES), sinks.chunks_exact(LANES));
-    let start = costs.len() - cs.remainder().len();
-    let mut best = (NONE, f64::INFINITY);
-    for (k, (&c, &v)) in cs.remainder().iter().zip(vs.remainder()).enumerate() {
-        let r = c - ui - v;
-        if r < best.1 {
-            best = (start + k, r);
+    let mut best = (f64::INFINITY, 0);
+    for (strip, (c, h)) in costs.chunks(STRIP).zip(sinks.chunks(STRIP)).enumerate() {
+        let (cs, hs) = (c.chunks_exact(LANES), h.chunks_exact(LANES));
+        let mut low = f64::INFINITY;
+        for (&c, &h) in cs.remainder().iter().zip(hs.remainder()) {
+            let sum = c + h;
+            low = if sum < low { sum } else { low };
         }
-    }
-    for (chunk, (c, v)) in cs.zip(vs).enumerate() {
-        for l in 0..LANES {
-            let r = c[l] - ui - v[l];
-            let lower = r < value[l];
-            value[l] = if lower { r } else { value[l] };
-            at[l] = if lower { LANES * chunk + l } else { at[l] };
+        let mut lanes = [f64::INFINITY; LANES];
+        for (c, h) in cs.zip(hs) {
+            for l in 0..LANES {
+                let sum = c[l] + h[l];
+                lanes[l] = if sum < lanes[l] { sum } else { lanes[l] };
+            }
         }
-    }
-    for l in 0..LANES {
-        if value[l] < best.1 || (value[l] == best.1 && at[l] < best.0) {
-            best = (at[l], value[l]);
+        for value in lanes {
+            low = if value < low { value } else { low };
+        }
+        if low < best.0 {
+            best = (low, strip * STRIP);
         }
     }
     best
@@ -582,7 +611,7 @@ mod tests {
     use super::*;
 
     impl Simplex<'_> {
-        /// Every invariant of the basis tree, the flows and the potentials.
+        /// Every invariant of the basis tree, the flows and the heights.
         fn check(&self, supply: &[i64], demand: &[i64]) {
             let (n, m) = (self.n, self.m);
             // The thread visits every node once, in an order where each subtree is
@@ -629,11 +658,8 @@ mod tests {
                     (i, j) == (x, up) || (i, j) == (up, x),
                     "the parent cell joins them"
                 );
-                let residual = self.potential[i] + self.potential[j] - self.cost[cell];
-                assert!(
-                    residual.abs() < 1e-9,
-                    "potentials off by {residual} on {cell}"
-                );
+                let residual = self.height[i] - self.height[j] - self.cost[cell];
+                assert!(residual.abs() < 1e-9, "heights off by {residual} on {cell}");
                 assert!(self.flow[x] > 0, "perturbed flows stay positive");
             }
             let mut shipped = vec![0i64; n + m];
@@ -651,7 +677,7 @@ mod tests {
         }
     }
 
-    /// Every pivot keeps the tree, flows and potentials consistent, on random
+    /// Every pivot keeps the tree, flows and heights consistent, on random
     /// points and on a coarse grid (ties everywhere), and the result is optimal.
     #[test]
     fn pivots_keep_the_tree_consistent() {
@@ -694,7 +720,7 @@ mod tests {
             // Optimal: no cell has a negative reduced cost.
             for i in 0..n {
                 for j in 0..m {
-                    let reduced = cost[i * m + j] - simplex.potential[i] - simplex.potential[n + j];
+                    let reduced = cost[i * m + j] - simplex.height[i] + simplex.height[n + j];
                     assert!(
                         reduced > -1e-9,
                         "cell ({i}, {j}) could still improve: {reduced}"
