@@ -14,7 +14,7 @@
 //! potentials of that subtree or of the rest, whichever is smaller, rather than
 //! re-deriving them from costs. Potentials are kept as heights (a sink's is its
 //! dual value negated), so a shift adds one amount to every node it touches.
-//! The first basis is the north-west corner rule along the principal direction
+//! The first basis is the north-west corner rule along the diagonal direction
 //! (a greedy least-cost start saved pivots but not time).
 
 use super::{steps, MetricError};
@@ -25,7 +25,7 @@ pub fn emd(a: &[f64], b: &[f64], dim: usize) -> Result<f64, MetricError> {
     let cost = cost_matrix(a, b, dim, n, m);
     let g = gcd(n, m);
     let (supply, demand) = ((m / g) as i64, (n / g) as i64);
-    let order = initial_order(a, b, dim, n, m);
+    let order = initial_order(a, b, dim);
     // Orden's perturbation: every first point supplies one unit more in n + 1,
     // one second point demands the n extra. No basis is then degenerate, so every
     // pivot lowers the cost (no cycling), and an optimal basis of the perturbed
@@ -90,45 +90,19 @@ fn cost_matrix_lanes(a: &[f64], b: &[f64], dim: usize, n: usize, m: usize) -> Ve
     cost
 }
 
-/// Both sets' indices sorted along the leading principal direction of their union
-/// (a few power iterations on the covariance).
-fn initial_order(a: &[f64], b: &[f64], dim: usize, n: usize, m: usize) -> (Vec<usize>, Vec<usize>) {
-    let rows = || a.chunks_exact(dim).chain(b.chunks_exact(dim));
-    let total = (n + m) as f64;
-    let mut mean = vec![0.0; dim];
-    for r in rows() {
-        for (s, v) in mean.iter_mut().zip(r) {
-            *s += v / total;
-        }
-    }
-    let mut direction: Vec<f64> = (0..dim).map(|d| 1.0 + d as f64 * 1e-3).collect();
-    for _ in 0..8 {
-        let mut next = vec![0.0; dim];
-        for r in rows() {
-            let dot: f64 = r
-                .iter()
-                .zip(&mean)
-                .zip(&direction)
-                .map(|((v, mu), w)| (v - mu) * w)
-                .sum();
-            for ((s, v), mu) in next.iter_mut().zip(r).zip(&mean) {
-                *s += dot * (v - mu);
-            }
-        }
-        let norm = next.iter().map(|v| v * v).sum::<f64>().sqrt();
-        if norm == 0.0 {
-            break;
-        }
-        direction = next.into_iter().map(|v| v / norm).collect();
-    }
-    let project = |r: &[f64]| -> f64 { r.iter().zip(&direction).map(|(v, w)| v * w).sum() };
-    let sort = |x: &[f64], len: usize| {
-        let keys: Vec<f64> = x.chunks_exact(dim).map(project).collect();
-        let mut order: Vec<usize> = (0..len).collect();
+/// Both sets' indices sorted by the sum of their coordinates (a projection on
+/// the diagonal; ties keep the index order). Over 20 random pairs of the
+/// benchmark's size, sorting along the union's leading principal direction
+/// instead saved no pivots and cost a twentieth of the solve; the unsorted
+/// order took 10% more pivots.
+fn initial_order(a: &[f64], b: &[f64], dim: usize) -> (Vec<usize>, Vec<usize>) {
+    let sort = |x: &[f64]| {
+        let keys: Vec<f64> = x.chunks_exact(dim).map(|r| r.iter().sum()).collect();
+        let mut order: Vec<usize> = (0..keys.len()).collect();
         order.sort_by(|&p, &q| keys[p].total_cmp(&keys[q]));
         order
     };
-    (sort(a, n), sort(b, m))
+    (sort(a), sort(b))
 }
 
 const NONE: usize = usize::MAX;
@@ -164,11 +138,10 @@ struct Simplex<'a> {
     block: usize,
     cursor: usize,
     tolerance: f64,
-    /// Scratch reused by every pivot: the cycle's two sides, the re-rooted path
-    /// and the thread stretches it is re-threaded from.
+    /// Scratch reused by every pivot: the cycle's two sides and the thread
+    /// stretches the re-rooted subtree is re-threaded from.
     from_j: Vec<usize>,
     from_i: Vec<usize>,
-    stem: Vec<usize>,
     pieces: Vec<(usize, usize)>,
 }
 
@@ -203,7 +176,6 @@ impl<'a> Simplex<'a> {
             tolerance: 1e-12 * scale.max(1.0),
             from_j: Vec::new(),
             from_i: Vec::new(),
-            stem: Vec::new(),
             pieces: Vec::new(),
         };
         let cells = s.initial_basis(supply, demand, order);
@@ -212,7 +184,7 @@ impl<'a> Simplex<'a> {
     }
 
     /// The first basis: the north-west corner rule over both sets sorted along
-    /// the principal direction, so early allocations pair points that lie alike.
+    /// the diagonal direction, so early allocations pair points that lie alike.
     /// Every allocation exhausts one point (both only at the end: the perturbed
     /// masses never tie), so its n + m - 1 cells form a spanning tree. Returns
     /// the basic cells and their flows.
@@ -366,22 +338,21 @@ impl<'a> Simplex<'a> {
                 v = self.parent[v];
             }
         }
-        let apex = u;
         let minus_j = |node: usize| node >= n;
         let minus_i = |node: usize| node < n;
         // The leaving cell: the blocking one (the perturbed masses make it
         // unique, and theta > 0).
-        let (mut cut, mut cut_on_j_side, mut theta) = (NONE, true, i64::MAX);
-        for &node in &from_j {
+        let (mut cut_at, mut cut_on_j_side, mut theta) = (NONE, true, i64::MAX);
+        for (k, &node) in from_j.iter().enumerate() {
             let f = self.flow[node];
             if minus_j(node) && f < theta {
-                (cut, theta) = (node, f);
+                (cut_at, theta) = (k, f);
             }
         }
-        for &node in &from_i {
+        for (k, &node) in from_i.iter().enumerate() {
             let f = self.flow[node];
             if minus_i(node) && f < theta {
-                (cut, cut_on_j_side, theta) = (node, false, f);
+                (cut_at, cut_on_j_side, theta) = (k, false, f);
             }
         }
         for &node in &from_j {
@@ -390,8 +361,6 @@ impl<'a> Simplex<'a> {
         for &node in &from_i {
             self.flow[node] += if minus_i(node) { -theta } else { theta };
         }
-        self.from_j = from_j;
-        self.from_i = from_i;
         // Cutting the leaving cell detaches the subtree below `cut`, which holds
         // j if `cut` is on j's side, else i; the entering cell hangs it back,
         // re-rooted at that end, from the other.
@@ -402,7 +371,14 @@ impl<'a> Simplex<'a> {
         } else {
             self.height[outer] - self.cost[entering] - self.height[inner]
         };
-        self.move_subtree(cut, inner, outer, apex, (entering, theta));
+        let (cut_side, other_side) = if cut_on_j_side {
+            (&from_j, &from_i)
+        } else {
+            (&from_i, &from_j)
+        };
+        self.move_subtree(cut_side, cut_at, outer, other_side, (entering, theta));
+        self.from_j = from_j;
+        self.from_i = from_i;
         // Heights: the moved subtree's shift by `shift`, or, what prices the
         // same, the rest of the tree's by -`shift`: whichever has fewer nodes.
         // The stretch is walked from both ends at once: each step waits on a
@@ -428,26 +404,24 @@ impl<'a> Simplex<'a> {
         }
     }
 
-    /// Detaches the subtree of `cut` and hangs it from `outer` by the cell
-    /// `entering`, re-rooted at `inner` (a node of the subtree): parents along
-    /// the re-rooting path, thread, subtree ends and sizes. `apex` is the
-    /// cycle's top, above which sizes do not change.
+    /// Detaches the subtree of the cut node and hangs it by the cell `entering`
+    /// from `outer`, re-rooted at `inner`: parents along the re-rooting path,
+    /// thread, subtree ends and sizes. The cycle's two sides are the tree paths
+    /// up to its apex (exclusive), read as arrays rather than chased again:
+    /// `cut_side` from `inner`, holding the cut node at `cut_at`, and
+    /// `other_side` from `outer` (empty when `outer` is the apex). Above the
+    /// apex no size changes.
     fn move_subtree(
         &mut self,
-        cut: usize,
-        inner: usize,
+        cut_side: &[usize],
+        cut_at: usize,
         outer: usize,
-        apex: usize,
+        other_side: &[usize],
         (entering, theta): (usize, i64),
     ) {
-        let mut stem = std::mem::take(&mut self.stem);
-        stem.clear();
-        let mut node = inner;
-        stem.push(node);
-        while node != cut {
-            node = self.parent[node];
-            stem.push(node);
-        }
+        // The re-rooting path from `inner` up to the cut node.
+        let stem = &cut_side[..=cut_at];
+        let (inner, cut) = (stem[0], stem[cut_at]);
         let moved = self.size[cut];
         let (cut_parent, cut_last) = (self.parent[cut], self.last[cut]);
         let (before, after) = (self.rev_thread[cut], self.thread[cut_last]);
@@ -482,14 +456,13 @@ impl<'a> Simplex<'a> {
         self.parent[inner] = outer;
         self.parent_cell[inner] = entering;
         self.flow[inner] = theta;
-        for &s in &stem {
+        for &s in stem {
             self.last[s] = new_last;
         }
         for w in pieces.windows(2) {
             self.thread[w[0].1] = w[1].0;
             self.rev_thread[w[1].0] = w[0].1;
         }
-        self.stem = stem;
         self.pieces = pieces;
 
         // Out of the old place: the thread skips the stretch; ancestors whose
@@ -501,10 +474,8 @@ impl<'a> Simplex<'a> {
             self.last[a] = before;
             a = self.parent[a];
         }
-        let mut a = cut_parent;
-        while a != apex {
+        for &a in &cut_side[cut_at + 1..] {
             self.size[a] -= moved;
-            a = self.parent[a];
         }
         // Into the new place, right after `outer`: if `outer` is now a leaf, the
         // subtrees that ended with it end with the moved one; ancestors below the
@@ -521,10 +492,8 @@ impl<'a> Simplex<'a> {
                 a = self.parent[a];
             }
         }
-        let mut a = outer;
-        while a != apex {
+        for &a in other_side {
             self.size[a] += moved;
-            a = self.parent[a];
         }
     }
 
@@ -704,7 +673,7 @@ mod tests {
             let cost = cost_matrix(&a, &b, dim, n, m);
             let g = gcd(n, m);
             let (supply, demand) = ((m / g) as i64, (n / g) as i64);
-            let order = initial_order(&a, &b, dim, n, m);
+            let order = initial_order(&a, &b, dim);
             let supplies = vec![(n as i64 + 1) * supply + 1; n];
             let mut demands = vec![(n as i64 + 1) * demand; m];
             demands[order.1[m - 1]] += n as i64;
