@@ -57,24 +57,81 @@ fn cost_matrix(a: &[f64], b: &[f64], dim: usize, n: usize, m: usize) -> Vec<f64>
     cost_matrix_lanes(a, b, dim, n, m)
 }
 
+/// The AVX2 path: tiles of 4 of a's points by 8 of b's, the 32 sums held in
+/// registers across the coordinates (the plain loop reloads and stores every
+/// row once per coordinate). The same operations in the same order as
+/// [`cost_matrix_lanes`], so the same result.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn cost_matrix_avx2(a: &[f64], b: &[f64], dim: usize, n: usize, m: usize) -> Vec<f64> {
-    cost_matrix_lanes(a, b, dim, n, m)
+    use std::arch::x86_64::*;
+    const ROWS: usize = 4;
+    const COLS: usize = 8;
+    let transposed = transpose(b, dim, m);
+    let mut cost = vec![0.0; n * m];
+    let exact = |cost: &mut [f64], i: usize, j: usize| {
+        let mut sum = 0.0;
+        for d in 0..dim {
+            let t = a[i * dim + d] - transposed[d * m + j];
+            sum += t * t;
+        }
+        cost[i * m + j] = sum.sqrt();
+    };
+    let tiled_cols = m / COLS * COLS;
+    let mut i = 0;
+    while i + ROWS <= n {
+        for j in (0..tiled_cols).step_by(COLS) {
+            let mut sums = [[_mm256_setzero_pd(); 2]; ROWS];
+            for d in 0..dim {
+                // SAFETY: d * m + j + 8 <= dim * m, as j + 8 <= tiled_cols <= m.
+                let y = transposed.as_ptr().add(d * m + j);
+                let (y0, y1) = (_mm256_loadu_pd(y), _mm256_loadu_pd(y.add(4)));
+                for (r, sum) in sums.iter_mut().enumerate() {
+                    let x = _mm256_set1_pd(a[(i + r) * dim + d]);
+                    let (t0, t1) = (_mm256_sub_pd(x, y0), _mm256_sub_pd(x, y1));
+                    sum[0] = _mm256_add_pd(sum[0], _mm256_mul_pd(t0, t0));
+                    sum[1] = _mm256_add_pd(sum[1], _mm256_mul_pd(t1, t1));
+                }
+            }
+            for (r, sum) in sums.iter().enumerate() {
+                // SAFETY: (i + r) * m + j + 8 <= n * m, as i + r < n and j + 8 <= m.
+                let out = cost.as_mut_ptr().add((i + r) * m + j);
+                _mm256_storeu_pd(out, _mm256_sqrt_pd(sum[0]));
+                _mm256_storeu_pd(out.add(4), _mm256_sqrt_pd(sum[1]));
+            }
+        }
+        for r in 0..ROWS {
+            for j in tiled_cols..m {
+                exact(&mut cost, i + r, j);
+            }
+        }
+        i += ROWS;
+    }
+    for i in i..n {
+        for j in 0..m {
+            exact(&mut cost, i, j);
+        }
+    }
+    cost
 }
 
-/// With b transposed (dim x m), each row of costs is summed one coordinate at a
-/// time over all of b's points: contiguous loops the compiler vectorises, each
-/// distance still summed over the coordinates in order (the same result on
-/// every CPU).
-#[inline(always)]
-fn cost_matrix_lanes(a: &[f64], b: &[f64], dim: usize, n: usize, m: usize) -> Vec<f64> {
+/// b (m x dim) as dim x m: each coordinate of all of b's points contiguous.
+fn transpose(b: &[f64], dim: usize, m: usize) -> Vec<f64> {
     let mut transposed = vec![0.0; dim * m];
     for (j, point) in b.chunks_exact(dim).enumerate() {
         for (d, &v) in point.iter().enumerate() {
             transposed[d * m + j] = v;
         }
     }
+    transposed
+}
+
+/// With b transposed (dim x m), each row of costs is summed one coordinate at a
+/// time over all of b's points: contiguous loops the compiler vectorises, each
+/// distance still summed over the coordinates in order (the same result on
+/// every CPU).
+fn cost_matrix_lanes(a: &[f64], b: &[f64], dim: usize, n: usize, m: usize) -> Vec<f64> {
+    let transposed = transpose(b, dim, m);
     let mut cost = vec![0.0; n * m];
     for (row, x) in cost.chunks_exact_mut(m).zip(a.chunks_exact(dim)) {
         for (&xd, column) in x.iter().zip(transposed.chunks_exact(m)) {
@@ -105,7 +162,29 @@ fn initial_order(a: &[f64], b: &[f64], dim: usize) -> (Vec<usize>, Vec<usize>) {
     (sort(a), sort(b))
 }
 
-const NONE: usize = usize::MAX;
+/// No node (and no cell: a cost matrix of 2^32 cells would not fit in memory).
+const NONE: usize = u32::MAX as usize;
+
+/// A node-indexed table of node indices or subtree sizes, stored as u32: half
+/// the cache footprint of usize, and every pivot's tree walks wait on these
+/// loads (measured 4% faster on 200 x 810 points).
+struct NodeTable(Vec<u32>);
+
+impl NodeTable {
+    fn new(len: usize, value: usize) -> Self {
+        NodeTable(vec![value as u32; len])
+    }
+
+    #[inline(always)]
+    fn get(&self, x: usize) -> usize {
+        self.0[x] as usize
+    }
+
+    #[inline(always)]
+    fn set(&mut self, x: usize, value: usize) {
+        self.0[x] = value as u32;
+    }
+}
 
 /// The network simplex state. Nodes 0..n are the first set's points (sources),
 /// n..n+m the second's (sinks); a cell (i, j) is the arc i -> n + j.
@@ -123,13 +202,13 @@ struct Simplex<'a> {
     cost: &'a [f64],
     /// Flow on each node's parent cell (every basic cell is one node's).
     flow: Vec<i64>,
-    parent: Vec<usize>,
+    parent: NodeTable,
     /// The basic cell to the parent.
     parent_cell: Vec<usize>,
-    thread: Vec<usize>,
-    rev_thread: Vec<usize>,
-    last: Vec<usize>,
-    size: Vec<usize>,
+    thread: NodeTable,
+    rev_thread: NodeTable,
+    last: NodeTable,
+    size: NodeTable,
     /// Heights: h_i - h_j = c_ij on every basic cell (source i, sink j). A
     /// source's height is its dual potential, a sink's the negated one, so the
     /// reduced cost of a cell is c_ij - h_i + h_j and re-hanging a subtree
@@ -155,18 +234,22 @@ impl<'a> Simplex<'a> {
         order: &(Vec<usize>, Vec<usize>),
     ) -> Self {
         let nodes = n + m;
+        assert!(
+            n * m < NONE,
+            "{n} x {m} cells: more than the solver indexes"
+        );
         let scale = cost.iter().fold(0.0f64, |acc, &c| acc.max(c));
         let mut s = Simplex {
             n,
             m,
             cost,
             flow: vec![0; nodes],
-            parent: vec![NONE; nodes],
+            parent: NodeTable::new(nodes, NONE),
             parent_cell: vec![NONE; nodes],
-            thread: vec![NONE; nodes],
-            rev_thread: vec![NONE; nodes],
-            last: vec![NONE; nodes],
-            size: vec![1; nodes],
+            thread: NodeTable::new(nodes, NONE),
+            rev_thread: NodeTable::new(nodes, NONE),
+            last: NodeTable::new(nodes, NONE),
+            size: NodeTable::new(nodes, 1),
             height: vec![0.0; nodes],
             // 2 sqrt(n m) (LEMON: sqrt(n m)): on 200 x 810 points the fastest of
             // 1, 2, 4 and 8 sqrt(n m); larger blocks save pivots but price more
@@ -234,7 +317,7 @@ impl<'a> Simplex<'a> {
                 if cell == self.parent_cell[node] {
                     continue;
                 }
-                self.parent[next] = node;
+                self.parent.set(next, node);
                 self.parent_cell[next] = cell;
                 self.flow[next] = flow;
                 self.height[next] = if next < n {
@@ -248,20 +331,20 @@ impl<'a> Simplex<'a> {
         debug_assert_eq!(preorder.len(), n + m, "the basis spans every point");
         for (k, &node) in preorder.iter().enumerate() {
             let next = preorder[(k + 1) % preorder.len()];
-            self.thread[node] = next;
-            self.rev_thread[next] = node;
-            self.last[node] = node;
+            self.thread.set(node, next);
+            self.rev_thread.set(next, node);
+            self.last.set(node, node);
         }
         // Children come after their parents: sizes and subtree ends bottom-up.
         // Backwards, a node's first child met is its last in preorder, whose
         // subtree's end is the node's.
         let mut end_known = vec![false; n + m];
         for &node in preorder.iter().rev() {
-            let up = self.parent[node];
+            let up = self.parent.get(node);
             if up != NONE {
-                self.size[up] += self.size[node];
+                self.size.set(up, self.size.get(up) + self.size.get(node));
                 if !end_known[up] {
-                    self.last[up] = self.last[node];
+                    self.last.set(up, self.last.get(node));
                     end_known[up] = true;
                 }
             }
@@ -273,6 +356,9 @@ impl<'a> Simplex<'a> {
     /// height is read once and the inner loop is a plain slice scan: the least
     /// c_ij + h_j of a row segment first, then, only when it beats the best so
     /// far, where it is (within the strip that holds it).
+    // pivot, move_subtree and entering are kept out of line: inlined into the
+    // solve loop they ran 6% slower (200 x 810 points), register pressure.
+    #[inline(never)]
     fn entering(&mut self) -> Option<usize> {
         let (n, m) = (self.n, self.m);
         let cells = n * m;
@@ -315,6 +401,7 @@ impl<'a> Simplex<'a> {
         }
     }
 
+    #[inline(never)]
     fn pivot(&mut self, entering: usize) {
         let n = self.n;
         let (i, j) = (entering / self.m, n + entering % self.m);
@@ -330,12 +417,12 @@ impl<'a> Simplex<'a> {
         from_i.clear();
         let (mut u, mut v) = (j, i);
         while u != v {
-            if self.size[u] < self.size[v] {
+            if self.size.get(u) < self.size.get(v) {
                 from_j.push(u);
-                u = self.parent[u];
+                u = self.parent.get(u);
             } else {
                 from_i.push(v);
-                v = self.parent[v];
+                v = self.parent.get(v);
             }
         }
         let minus_j = |node: usize| node >= n;
@@ -383,21 +470,21 @@ impl<'a> Simplex<'a> {
         // same, the rest of the tree's by -`shift`: whichever has fewer nodes.
         // The stretch is walked from both ends at once: each step waits on a
         // thread load, so two independent walks overlap.
-        let (moved, total) = (self.size[inner], n + self.m);
+        let (moved, total) = (self.size.get(inner), n + self.m);
         let (first, end, count, shift) = if 2 * moved <= total {
-            (inner, self.last[inner], moved, shift)
+            (inner, self.last.get(inner), moved, shift)
         } else {
-            let after = self.thread[self.last[inner]];
-            (after, self.rev_thread[inner], total - moved, -shift)
+            let after = self.thread.get(self.last.get(inner));
+            (after, self.rev_thread.get(inner), total - moved, -shift)
         };
         let height = &mut self.height[..];
-        let (thread, rev_thread) = (&self.thread[..], &self.rev_thread[..]);
+        let (thread, rev_thread) = (&self.thread, &self.rev_thread);
         let (mut x, mut y) = (first, end);
         for _ in 0..count / 2 {
             height[x] += shift;
             height[y] += shift;
-            x = thread[x];
-            y = rev_thread[y];
+            x = thread.get(x);
+            y = rev_thread.get(y);
         }
         if count % 2 == 1 {
             height[x] += shift;
@@ -411,6 +498,7 @@ impl<'a> Simplex<'a> {
     /// `cut_side` from `inner`, holding the cut node at `cut_at`, and
     /// `other_side` from `outer` (empty when `outer` is the apex). Above the
     /// apex no size changes.
+    #[inline(never)]
     fn move_subtree(
         &mut self,
         cut_side: &[usize],
@@ -422,78 +510,78 @@ impl<'a> Simplex<'a> {
         // The re-rooting path from `inner` up to the cut node.
         let stem = &cut_side[..=cut_at];
         let (inner, cut) = (stem[0], stem[cut_at]);
-        let moved = self.size[cut];
-        let (cut_parent, cut_last) = (self.parent[cut], self.last[cut]);
-        let (before, after) = (self.rev_thread[cut], self.thread[cut_last]);
+        let moved = self.size.get(cut);
+        let (cut_parent, cut_last) = (self.parent.get(cut), self.last.get(cut));
+        let (before, after) = (self.rev_thread.get(cut), self.thread.get(cut_last));
 
         // The re-rooted subtree's preorder: inner's old subtree, then each stem
         // node followed by what its old subtree holds besides the stem node below
         // it. Stretches as (first, last) in the old thread, read before relinking.
         let mut pieces = std::mem::take(&mut self.pieces);
         pieces.clear();
-        pieces.push((inner, self.last[inner]));
+        pieces.push((inner, self.last.get(inner)));
         for w in stem.windows(2) {
             let (below, at) = (w[0], w[1]);
-            pieces.push((at, self.rev_thread[below]));
-            if self.last[below] != self.last[at] {
-                pieces.push((self.thread[self.last[below]], self.last[at]));
+            pieces.push((at, self.rev_thread.get(below)));
+            if self.last.get(below) != self.last.get(at) {
+                pieces.push((self.thread.get(self.last.get(below)), self.last.get(at)));
             }
         }
         let new_last = pieces.last().expect("inner's piece").1;
         // New sizes along the stem: a stem node's new subtree is the moved one
         // less the old subtree of the stem node below it.
         for t in (1..stem.len()).rev() {
-            self.size[stem[t]] = moved - self.size[stem[t - 1]];
+            self.size.set(stem[t], moved - self.size.get(stem[t - 1]));
         }
-        self.size[inner] = moved;
+        self.size.set(inner, moved);
         // The cut's cell leaves; the stem's cells now hang each node from the one
         // below it; the entering cell, with its flow, hangs `inner` from `outer`.
         for t in (1..stem.len()).rev() {
-            self.parent[stem[t]] = stem[t - 1];
+            self.parent.set(stem[t], stem[t - 1]);
             self.parent_cell[stem[t]] = self.parent_cell[stem[t - 1]];
             self.flow[stem[t]] = self.flow[stem[t - 1]];
         }
-        self.parent[inner] = outer;
+        self.parent.set(inner, outer);
         self.parent_cell[inner] = entering;
         self.flow[inner] = theta;
         for &s in stem {
-            self.last[s] = new_last;
+            self.last.set(s, new_last);
         }
         for w in pieces.windows(2) {
-            self.thread[w[0].1] = w[1].0;
-            self.rev_thread[w[1].0] = w[0].1;
+            self.thread.set(w[0].1, w[1].0);
+            self.rev_thread.set(w[1].0, w[0].1);
         }
         self.pieces = pieces;
 
         // Out of the old place: the thread skips the stretch; ancestors whose
         // subtree ended with it end before it; ancestors below the apex shrink.
-        self.thread[before] = after;
-        self.rev_thread[after] = before;
+        self.thread.set(before, after);
+        self.rev_thread.set(after, before);
         let mut a = cut_parent;
-        while a != NONE && self.last[a] == cut_last {
-            self.last[a] = before;
-            a = self.parent[a];
+        while a != NONE && self.last.get(a) == cut_last {
+            self.last.set(a, before);
+            a = self.parent.get(a);
         }
         for &a in &cut_side[cut_at + 1..] {
-            self.size[a] -= moved;
+            self.size.set(a, self.size.get(a) - moved);
         }
         // Into the new place, right after `outer`: if `outer` is now a leaf, the
         // subtrees that ended with it end with the moved one; ancestors below the
         // apex grow.
-        let next = self.thread[outer];
-        self.thread[outer] = inner;
-        self.rev_thread[inner] = outer;
-        self.thread[new_last] = next;
-        self.rev_thread[next] = new_last;
-        if self.last[outer] == outer {
+        let next = self.thread.get(outer);
+        self.thread.set(outer, inner);
+        self.rev_thread.set(inner, outer);
+        self.thread.set(new_last, next);
+        self.rev_thread.set(next, new_last);
+        if self.last.get(outer) == outer {
             let mut a = outer;
-            while a != NONE && self.last[a] == outer {
-                self.last[a] = new_last;
-                a = self.parent[a];
+            while a != NONE && self.last.get(a) == outer {
+                self.last.set(a, new_last);
+                a = self.parent.get(a);
             }
         }
         for &a in other_side {
-            self.size[a] += moved;
+            self.size.set(a, self.size.get(a) + moved);
         }
     }
 
@@ -507,14 +595,14 @@ impl<'a> Simplex<'a> {
             .collect();
         let mut total = 0.0;
         let root = 0;
-        let mut x = self.rev_thread[root];
+        let mut x = self.rev_thread.get(root);
         while x != root {
-            let up = self.parent[x];
+            let up = self.parent.get(x);
             let flow = if x < n { net[x] } else { -net[x] };
             debug_assert!(flow >= 0, "an optimal basis carries no negative flow");
             total += flow as f64 * self.cost[self.parent_cell[x]];
             net[up] += net[x];
-            x = self.rev_thread[x];
+            x = self.rev_thread.get(x);
         }
         total
     }
@@ -587,7 +675,7 @@ mod tests {
             // the `size` nodes from its root to its `last`.
             let mut order = vec![0usize];
             while order.len() <= n + m {
-                let next = self.thread[*order.last().unwrap()];
+                let next = self.thread.get(*order.last().unwrap());
                 if next == 0 {
                     break;
                 }
@@ -598,24 +686,25 @@ mod tests {
             for (k, &x) in order.iter().enumerate() {
                 position[x] = k;
                 assert_eq!(
-                    self.rev_thread[self.thread[x]], x,
+                    self.rev_thread.get(self.thread.get(x)),
+                    x,
                     "rev_thread mirrors thread"
                 );
             }
             let mut sizes = vec![1usize; n + m];
             for &x in order.iter().rev() {
-                if self.parent[x] != NONE {
-                    sizes[self.parent[x]] += sizes[x];
+                if self.parent.get(x) != NONE {
+                    sizes[self.parent.get(x)] += sizes[x];
                 }
             }
             for &x in &order {
-                assert_eq!(self.size[x], sizes[x], "size of {x}");
+                assert_eq!(self.size.get(x), sizes[x], "size of {x}");
                 assert_eq!(
-                    position[self.last[x]],
+                    position[self.last.get(x)],
                     position[x] + sizes[x] - 1,
                     "last of {x}"
                 );
-                let up = self.parent[x];
+                let up = self.parent.get(x);
                 if up == NONE {
                     assert_eq!(x, 0, "only the root has no parent");
                     continue;
@@ -642,6 +731,31 @@ mod tests {
             }
             for j in 0..m {
                 assert_eq!(shipped[n + j], demand[j], "sink {j} receives its demand");
+            }
+        }
+    }
+
+    /// The tiled AVX2 cost matrix is the plain one bit for bit, tails included.
+    #[test]
+    fn cost_matrix_paths_agree() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for (n, m, dim) in [(7, 13, 5), (8, 16, 39), (1, 3, 2), (9, 810, 24)] {
+            let a: Vec<f64> = (0..n * dim).map(|_| rng.gen_range(-3.0..3.0)).collect();
+            let b: Vec<f64> = (0..m * dim).map(|_| rng.gen_range(-3.0..3.0)).collect();
+            let plain = cost_matrix_lanes(&a, &b, dim, n, m);
+            for (k, c) in plain.iter().enumerate() {
+                let (i, j) = (k / m, k % m);
+                let direct: f64 = (0..dim)
+                    .map(|d| (a[i * dim + d] - b[j * dim + d]).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                assert!((c - direct).abs() <= 1e-12 * direct.max(1.0));
+            }
+            #[cfg(target_arch = "x86_64")]
+            if std::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU was just found to support AVX2.
+                let tiled = unsafe { cost_matrix_avx2(&a, &b, dim, n, m) };
+                assert_eq!(tiled, plain, "{n} x {m} x {dim}");
             }
         }
     }
