@@ -215,7 +215,8 @@ struct Simplex<'a> {
     /// shifts all its heights by the same amount.
     height: Vec<f64>,
     block: usize,
-    cursor: usize,
+    /// Where the next block starts: (row, column).
+    cursor: (usize, usize),
     tolerance: f64,
     /// Scratch reused by every pivot: the cycle's two sides and the thread
     /// stretches the re-rooted subtree is re-threaded from.
@@ -255,7 +256,7 @@ impl<'a> Simplex<'a> {
             // 1, 2, 4 and 8 sqrt(n m); larger blocks save pivots but price more
             // per pivot.
             block: (2.0 * ((n * m) as f64).sqrt()).ceil() as usize,
-            cursor: 0,
+            cursor: (0, 0),
             tolerance: 1e-12 * scale.max(1.0),
             from_j: Vec::new(),
             from_i: Vec::new(),
@@ -352,7 +353,7 @@ impl<'a> Simplex<'a> {
     }
 
     /// The cell with the most negative reduced cost in the next block(s), if any.
-    /// Blocks run along rows (the cursor is a cell index), so each row's
+    /// Blocks run along rows (and wrap from the last row to the first), so each row's
     /// height is read once and the inner loop is a plain slice scan: the least
     /// c_ij + h_j of a row segment first, then, only when it beats the best so
     /// far, where it is (within the strip that holds it).
@@ -365,15 +366,18 @@ impl<'a> Simplex<'a> {
         let mut best = (NONE, -self.tolerance);
         let mut scanned = 0;
         let sink_height = &self.height[n..];
+        // The cursor's row and column are carried along, not divided out of a
+        // cell index per segment (2% of the solve).
+        let (mut row, mut col) = self.cursor;
         while scanned < cells {
-            let end = (self.cursor + self.block).min(cells);
-            let mut cell = self.cursor;
-            while cell < end {
-                let i = cell / m;
-                let row_end = end.min((i + 1) * m);
-                let (hi, j0) = (self.height[i], cell - i * m);
-                let costs = &self.cost[cell..row_end];
-                let sinks = &sink_height[j0..j0 + costs.len()];
+            let mut left = self.block.min(cells - scanned);
+            scanned += left;
+            while left > 0 {
+                let take = left.min(m - col);
+                let cell = row * m + col;
+                let costs = &self.cost[cell..cell + take];
+                let sinks = &sink_height[col..col + take];
+                let hi = self.height[row];
                 let (lowest, strip) = lowest_sum(costs, sinks);
                 if lowest - hi < best.1 {
                     let k = strip
@@ -384,15 +388,19 @@ impl<'a> Simplex<'a> {
                             .expect("the least sum is in its strip");
                     best = (cell + k, lowest - hi);
                 }
-                cell = row_end;
+                left -= take;
+                col += take;
+                if col == m {
+                    col = 0;
+                    row = if row + 1 == n { 0 } else { row + 1 };
+                }
             }
-            scanned += end - self.cursor;
-            self.cursor = if end == cells { 0 } else { end };
             if best.0 != NONE {
-                return Some(best.0);
+                break;
             }
         }
-        None
+        self.cursor = (row, col);
+        (best.0 != NONE).then_some(best.0)
     }
 
     fn solve(&mut self) {
