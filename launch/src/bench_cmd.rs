@@ -11,7 +11,8 @@ use himaq_common::{reference, Task};
 use himaq_learner::bench as codebook_bench;
 
 use crate::cli::{
-    BenchCodebookArgs, BenchCommand, BenchEnvArgs, BenchMetricsArgs, BenchTransportArgs,
+    BenchCodebookArgs, BenchCommand, BenchEnvArgs, BenchLearnerArgs, BenchMetricsArgs,
+    BenchTransportArgs,
 };
 
 pub fn run(command: &BenchCommand) -> anyhow::Result<ExitCode> {
@@ -20,11 +21,45 @@ pub fn run(command: &BenchCommand) -> anyhow::Result<ExitCode> {
         BenchCommand::Codebook(args) => codebook(args),
         BenchCommand::Transport(args) => transport(args),
         BenchCommand::Metrics(args) => metrics(args),
+        BenchCommand::Learner(args) => learner(args),
     }
 }
 
+fn learner(args: &BenchLearnerArgs) -> anyhow::Result<ExitCode> {
+    use himaq_learner::update_bench::{updates_per_second, Variant};
+    anyhow::ensure!(args.threads >= 1, "--threads must be at least 1");
+    tch::set_num_threads(args.threads as i32);
+    let (task, hidden) = (Task::Door, 256);
+    let codes = 64;
+    if !args.json {
+        println!(
+            "updates per second, {} states, {codes} codes, hidden {hidden}, {} threads, {} s each",
+            task.obs_dim(),
+            args.threads,
+            args.seconds
+        );
+    }
+    let mut rows = Vec::new();
+    for variant in Variant::ALL {
+        let row = updates_per_second(variant, task.obs_dim(), codes, hidden, args.seconds);
+        if !args.json {
+            println!(
+                "  {:<18} batch {:>3}   {:>7.1} updates/s",
+                variant.name(),
+                row.batch_size,
+                row.updates_per_s
+            );
+        }
+        rows.push(row);
+    }
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
 fn metrics(args: &BenchMetricsArgs) -> anyhow::Result<ExitCode> {
-    use himaq_common::metrics::{dtw_exact, emd, fastdtw, standardize_together};
+    use himaq_common::metrics::{dtw_exact, fastdtw, standardize_together};
     use rand::{Rng, SeedableRng};
     let (n, m, dim) = (200, 270, 39);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
@@ -60,19 +95,21 @@ fn metrics(args: &BenchMetricsArgs) -> anyhow::Result<ExitCode> {
         })
         .collect();
     let emd_m = emd_pairs[0].1.len() / dim;
-    let start = std::time::Instant::now();
-    let mut rust_emd_values = Vec::new();
-    for _ in 0..args.repeats {
-        rust_emd_values = emd_pairs
-            .iter()
-            .map(|(a, b)| emd(a, b, dim).expect("valid"))
-            .collect();
-    }
-    let rust_emd = start.elapsed().as_secs_f64() / (args.repeats * emd_pairs.len()) as f64;
-    let rows = |x: &[f64]| x.chunks(dim).map(|r| r.to_vec()).collect::<Vec<_>>();
+    let (rust_emd, rust_emd_values) = time_emd(&emd_pairs, dim, args.repeats);
+    // The same on real trajectories where demos are given: each demo's states
+    // against the next three demos', standardised together (as WD_s is).
+    let demo_pairs = match &args.demos {
+        Some(path) => demo_emd_pairs(path, args.pairs)?,
+        None => Vec::new(),
+    };
+    let demo_dim = Task::Door.obs_dim();
+    let demo_timing =
+        (!demo_pairs.is_empty()).then(|| time_emd(&demo_pairs, demo_dim, args.repeats));
+    let rows = |x: &[f64], dim: usize| x.chunks(dim).map(|r| r.to_vec()).collect::<Vec<_>>();
     let request = serde_json::json!({
-        "pairs": pairs.iter().map(|(a, b)| (rows(a), rows(b))).collect::<Vec<_>>(), "repeats": args.repeats,
-        "emd_pairs": emd_pairs.iter().map(|(a, b)| (rows(a), rows(b))).collect::<Vec<_>>(),
+        "pairs": pairs.iter().map(|(a, b)| (rows(a, dim), rows(b, dim))).collect::<Vec<_>>(), "repeats": args.repeats,
+        "emd_pairs": emd_pairs.iter().map(|(a, b)| (rows(a, dim), rows(b, dim))).collect::<Vec<_>>(),
+        "demo_emd_pairs": demo_pairs.iter().map(|(a, b)| (rows(a, demo_dim), rows(b, demo_dim))).collect::<Vec<_>>(),
     });
     let reply = reference::run_script("bench_metrics.py", &request.to_string());
     let python = reply.clone().and_then(|v| {
@@ -91,35 +128,99 @@ fn metrics(args: &BenchMetricsArgs) -> anyhow::Result<ExitCode> {
         Err(err) => println!("  python fastdtw     -   ({err})"),
     }
     println!(
-        "EMD (WD), {n} agent points x {emd_m} demo points, {dim} dims, standardised, {} pairs x {} repeats (seconds per distance)",
+        "EMD (WD), {n} agent points x {emd_m} demo points (random walks), {dim} dims, standardised, {} pairs x {} repeats (seconds per distance)",
         args.pairs, args.repeats
     );
-    println!("  rust network simplex          {rust_emd:.5}");
+    print_emd(rust_emd, &rust_emd_values, &reply, "");
+    if let Some((seconds, values)) = demo_timing {
+        let (a, b) = &demo_pairs[0];
+        println!(
+            "EMD (WD) on door demos, {} x {} states (first pair), {demo_dim} dims, standardised, {} pairs x {} repeats (seconds per distance)",
+            a.len() / demo_dim,
+            b.len() / demo_dim,
+            demo_pairs.len(),
+            args.repeats
+        );
+        print_emd(seconds, &values, &reply, "demo_");
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Seconds per distance over `repeats` passes, and the distances.
+fn time_emd(pairs: &[(Vec<f64>, Vec<f64>)], dim: usize, repeats: usize) -> (f64, Vec<f64>) {
+    use himaq_common::metrics::emd;
+    let start = std::time::Instant::now();
+    let mut values = Vec::new();
+    for _ in 0..repeats {
+        values = pairs
+            .iter()
+            .map(|(a, b)| emd(a, b, dim).expect("valid"))
+            .collect();
+    }
+    (
+        start.elapsed().as_secs_f64() / (repeats * pairs.len()) as f64,
+        values,
+    )
+}
+
+/// Each of the first `count` door demos' states against the next three demos'
+/// states, standardised together as MAQ does before WD.
+fn demo_emd_pairs(
+    path: &std::path::Path,
+    count: usize,
+) -> anyhow::Result<Vec<(Vec<f64>, Vec<f64>)>> {
+    use himaq_common::demos;
+    use himaq_common::metrics::standardize_together;
+    let source = demos::locate(Task::Door, Some(path))?;
+    let all = demos::load(&source, Task::Door)?;
+    anyhow::ensure!(
+        all.len() >= 4,
+        "{} holds {} demos; the benchmark needs 4",
+        path.display(),
+        all.len()
+    );
+    let dim = Task::Door.obs_dim();
+    (0..count.min(all.len()))
+        .map(|k| {
+            let others: Vec<&[f64]> = (1..=3)
+                .map(|d| all[(k + d) % all.len()].observations.data.as_slice())
+                .collect();
+            let (agent, rest) = standardize_together(&all[k].observations.data, &others, dim)?;
+            Ok((agent, rest.concat()))
+        })
+        .collect()
+}
+
+/// The Python side's figures for one EMD list (keys prefixed by `prefix`).
+fn print_emd(
+    rust: f64,
+    rust_values: &[f64],
+    reply: &Result<serde_json::Value, String>,
+    prefix: &str,
+) {
+    println!("  rust network simplex          {rust:.5}");
     match reply {
         Ok(v) => {
-            let (full, only) = (
-                v["emd_s"].as_f64().unwrap_or(f64::NAN),
-                v["emd2_only_s"].as_f64().unwrap_or(f64::NAN),
-            );
-            let worst = v["emd_values"]
+            let figure = |name: &str| v[format!("{prefix}{name}")].as_f64().unwrap_or(f64::NAN);
+            let (full, only) = (figure("emd_s"), figure("emd2_only_s"));
+            let worst = v[format!("{prefix}emd_values")]
                 .as_array()
                 .map(|vals| {
                     vals.iter()
-                        .zip(&rust_emd_values)
+                        .zip(rust_values)
                         .map(|(p, r)| ((p.as_f64().unwrap_or(f64::NAN) - r) / r).abs())
                         .fold(0.0, f64::max)
                 })
                 .unwrap_or(f64::NAN);
             println!(
                 "  python ot.dist + ot.emd2      {full:.5}   -> rust {:.1}x faster",
-                full / rust_emd
+                full / rust
             );
-            println!("  python ot.emd2 alone          {only:.5}   -> rust (with its cost matrix) {:.1}x faster", only / rust_emd);
+            println!("  python ot.emd2 alone          {only:.5}   -> rust (with its cost matrix) {:.1}x faster", only / rust);
             println!("  largest relative difference of the distances: {worst:.1e}");
         }
         Err(err) => println!("  python ot.emd2     -   ({err})"),
     }
-    Ok(ExitCode::SUCCESS)
 }
 
 fn transport(args: &BenchTransportArgs) -> anyhow::Result<ExitCode> {

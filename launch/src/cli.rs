@@ -298,8 +298,13 @@ pub enum BenchCommand {
     /// The runtime's cost: publishing overhead, weight-broadcast latency, actor scaling.
     #[command(after_help = "Example:\n  himaq bench transport --seconds 5")]
     Transport(BenchTransportArgs),
+    /// Gradient updates per second of each RL algorithm (the learner without actors).
+    #[command(after_help = "Example:\n  himaq bench learner --threads 1 --seconds 5")]
+    Learner(BenchLearnerArgs),
     /// Human-likeness distances: Rust vs the Python `fastdtw` on the same inputs.
-    #[command(after_help = "Example:\n  himaq bench metrics --pairs 6")]
+    #[command(
+        after_help = "Example:\n  himaq bench metrics --pairs 6 --demos ../shared/data/adroit"
+    )]
     Metrics(BenchMetricsArgs),
 }
 
@@ -310,6 +315,23 @@ pub struct BenchMetricsArgs {
     pub pairs: usize,
     #[arg(long, default_value_t = 3)]
     pub repeats: usize,
+    /// Door demos (file or folder): also time WD on real trajectories, each
+    /// demo's states against the next three demos'.
+    #[arg(long)]
+    pub demos: Option<std::path::PathBuf>,
+}
+
+#[derive(Debug, Args)]
+pub struct BenchLearnerArgs {
+    /// Seconds per variant.
+    #[arg(long, default_value_t = 5.0)]
+    pub seconds: f64,
+    /// libtorch intra-op threads (a training run with as many actors as cores
+    /// gives the learner 1).
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]

@@ -14,3 +14,4 @@ pub mod optim;
 pub mod pretrain;
 pub mod replay;
 pub mod runtime;
+pub mod update_bench;

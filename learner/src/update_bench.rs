@@ -1,0 +1,140 @@
+//! `himaq bench learner`: gradient updates per second of each RL algorithm on
+//! replay of the real shapes (door: 39-dim states, 64 subaction codes), the
+//! learner's own code path without actors, so its speed is seen apart from the
+//! runtime's.
+
+use std::time::Instant;
+
+use himaq_common::config::{DiscreteSacConfig, IqlConfig};
+use himaq_common::policy::PolicyNet;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use tch::Device;
+
+use crate::algos::discrete_sac::DiscreteSac;
+use crate::algos::iql::Iql;
+use crate::algos::{Algorithm, Data};
+use crate::replay::{Replay, Row};
+
+/// The variants timed, as the learner builds them with the default config.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Variant {
+    /// MAQ's RLPD: discrete SAC, two critics, half human batches.
+    Rlpd,
+    /// The same with LayerNorm critics (`sac.critic_layer_norm = true`).
+    RlpdLayerNorm,
+    /// Discrete SAC on online data only.
+    Sac,
+    /// IQL's update (offline and online share it).
+    Iql,
+}
+
+impl Variant {
+    pub const ALL: [Variant; 4] = [
+        Variant::Rlpd,
+        Variant::RlpdLayerNorm,
+        Variant::Sac,
+        Variant::Iql,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Variant::Rlpd => "rlpd",
+            Variant::RlpdLayerNorm => "rlpd + layer norm",
+            Variant::Sac => "sac",
+            Variant::Iql => "iql",
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct UpdateBenchRow {
+    pub variant: Variant,
+    pub batch_size: usize,
+    pub updates: u64,
+    pub updates_per_s: f64,
+}
+
+/// Random transitions of the given shape (the update's cost does not depend on
+/// the values).
+fn random_replay(len: usize, obs_dim: usize, codes: usize, rng: &mut ChaCha8Rng) -> Replay {
+    let mut replay = Replay::new(len, obs_dim);
+    for _ in 0..len {
+        let state: Vec<f32> = (0..obs_dim).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        let next: Vec<f32> = (0..obs_dim).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        replay.push_row(Row {
+            state: &state,
+            code: rng.gen_range(0..codes as i64),
+            reward: rng.gen_range(0.0..1.0),
+            next_state: &next,
+            terminal: rng.gen_bool(0.02),
+        });
+    }
+    replay
+}
+
+/// Updates per second of `variant` over about `seconds` (after 20 warm-up
+/// updates), with the default hyperparameters and `hidden` units.
+pub fn updates_per_second(
+    variant: Variant,
+    obs_dim: usize,
+    codes: usize,
+    hidden: usize,
+    seconds: f64,
+) -> UpdateBenchRow {
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    tch::manual_seed(0);
+    let online = random_replay(10_000, obs_dim, codes, &mut rng);
+    let human = random_replay(5_000, obs_dim, codes, &mut rng);
+    let policy = PolicyNet::new(obs_dim, codes, hidden, Device::Cpu);
+    let sac = DiscreteSacConfig {
+        critic_layer_norm: variant == Variant::RlpdLayerNorm,
+        ..DiscreteSacConfig::default()
+    };
+    let human_fraction = match variant {
+        Variant::Sac => 0.0,
+        _ => 0.5,
+    };
+    let (mut algo, batch_size): (Box<dyn Algorithm>, usize) = match variant {
+        Variant::Iql => {
+            let cfg = IqlConfig::default();
+            (
+                Box::new(Iql::new(&cfg, 0.99, policy, Device::Cpu)),
+                cfg.batch_size,
+            )
+        }
+        _ => (
+            Box::new(DiscreteSac::new(
+                &sac,
+                human_fraction,
+                0.99,
+                policy,
+                Device::Cpu,
+            )),
+            sac.batch_size,
+        ),
+    };
+    let data = Data {
+        online: &online,
+        human: &human,
+    };
+    for _ in 0..20 {
+        algo.update(&data, &mut rng).expect("replay holds a batch");
+    }
+    let start = Instant::now();
+    let mut updates = 0u64;
+    while start.elapsed().as_secs_f64() < seconds {
+        for _ in 0..10 {
+            algo.update(&data, &mut rng).expect("replay holds a batch");
+        }
+        updates += 10;
+    }
+    UpdateBenchRow {
+        variant,
+        batch_size,
+        updates,
+        updates_per_s: updates as f64 / start.elapsed().as_secs_f64(),
+    }
+}
