@@ -31,6 +31,22 @@ pub fn set_threads(threads: usize) {
     }
 }
 
+/// Keeps freed tensor buffers in the process. glibc hands large freed blocks
+/// back to the OS (mmap/munmap above its threshold, trimming the heap top) and
+/// takes page faults to get them again, every update: a training step's
+/// tensors are freed and reallocated at the same sizes. Measured on the RLPD
+/// update (`himaq bench learner`): 114 -> 151 updates/s before glibc's own
+/// threshold adapts, which takes many seconds. A no-op off glibc.
+pub fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only tunes the allocator; called before the threads that
+    // allocate tensors start.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 64 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 256 << 20);
+    }
+}
+
 /// What a tiny training step reported: used by `himaq doctor`.
 #[derive(Debug, Clone)]
 pub struct SmokeReport {

@@ -29,6 +29,8 @@ fn learner(args: &BenchLearnerArgs) -> anyhow::Result<ExitCode> {
     use himaq_learner::update_bench::{updates_per_second, Variant};
     anyhow::ensure!(args.threads >= 1, "--threads must be at least 1");
     tch::set_num_threads(args.threads as i32);
+    // As the learner process runs.
+    himaq_common::torch_runtime::keep_freed_memory();
     let (task, hidden) = (Task::Door, 256);
     let codes = 64;
     if !args.json {

@@ -45,6 +45,7 @@ fn main() -> anyhow::Result<()> {
         n => n,
     };
     himaq_common::torch_runtime::set_threads(threads);
+    himaq_common::torch_runtime::keep_freed_memory();
     let stop = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
         signal_hook::flag::register(signal, stop.clone())?;

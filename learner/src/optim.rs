@@ -85,6 +85,10 @@ impl Adam {
         let bias1 = 1.0 - b1.powi(self.steps as i32);
         let bias2_sqrt = (1.0 - b2.powi(self.steps as i32)).sqrt();
         let step_size = self.learning_rate / bias1;
+        // PyTorch's single-tensor Adam op for op (lerp_, mul_ + addcmul_, sqrt /
+        // bias + eps, addcdiv_), in place: the same rounding as the Python
+        // originals and three temporaries per parameter instead of nine (the
+        // optimizer steps took a quarter of an RLPD update).
         tch::no_grad(|| {
             for (i, (_, p)) in self.params.iter_mut().enumerate() {
                 let grad = p.grad();
@@ -92,14 +96,14 @@ impl Adam {
                     continue;
                 }
                 let m = &mut self.first_moment[i];
-                let new_m = &*m * b1 + &grad * (1.0 - b1);
-                m.copy_(&new_m);
+                let _ = m.lerp_(&grad, 1.0 - b1);
                 let v = &mut self.second_moment[i];
-                let new_v = &*v * b2 + grad.square() * (1.0 - b2);
-                v.copy_(&new_v);
-                let denom = v.sqrt() / bias2_sqrt + self.eps;
-                let update = &*m / denom * step_size;
-                let _ = p.g_sub_(&update);
+                let _ = v.g_mul_scalar_(b2);
+                let _ = v.addcmul_(&(&grad * (1.0 - b2)), &grad);
+                let mut denom = v.sqrt();
+                let _ = denom.g_div_scalar_(bias2_sqrt);
+                let _ = denom.g_add_scalar_(self.eps);
+                let _ = p.addcdiv_(&(&*m * -step_size), &denom);
             }
         });
     }
@@ -172,9 +176,9 @@ pub fn soft_update(target: &mut VarStore, online: &VarStore, tau: f64) {
     let online = online.variables();
     tch::no_grad(|| {
         for (name, mut t) in target.variables() {
-            let o = &online[&name];
-            let mixed = &t * (1.0 - tau) + o * tau;
-            t.copy_(&mixed);
+            // (1 - tau) t + tau o, in place (the same rounding).
+            let _ = t.g_mul_scalar_(1.0 - tau);
+            let _ = t.g_add_(&(&online[&name] * tau));
         }
     });
 }

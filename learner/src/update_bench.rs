@@ -75,8 +75,8 @@ fn random_replay(len: usize, obs_dim: usize, codes: usize, rng: &mut ChaCha8Rng)
     replay
 }
 
-/// Updates per second of `variant` over about `seconds` (after 20 warm-up
-/// updates), with the default hyperparameters and `hidden` units.
+/// Updates per second of `variant` over about `seconds` (after a second of
+/// warm-up), with the default hyperparameters and `hidden` units.
 pub fn updates_per_second(
     variant: Variant,
     obs_dim: usize,
@@ -120,7 +120,9 @@ pub fn updates_per_second(
         online: &online,
         human: &human,
     };
-    for _ in 0..20 {
+    // A second of warm-up: libtorch and BLAS grow their buffers at first.
+    let warm_up = Instant::now();
+    while warm_up.elapsed().as_secs_f64() < 1.0 {
         algo.update(&data, &mut rng).expect("replay holds a batch");
     }
     let start = Instant::now();
