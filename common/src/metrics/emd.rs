@@ -44,7 +44,7 @@ fn unit_masses(n: usize, m: usize) -> (i64, i64) {
 }
 
 /// Orden's perturbation of the unit masses: every first point supplies one
-/// unit more in n + 1, the second point last in `order` demands the n extra.
+/// unit more in n + 1, the second point last in `sink_order` demands the n extra.
 /// No basis is then degenerate, so every pivot lowers the cost (no cycling),
 /// and an optimal basis of the perturbed problem is optimal for the uniform one.
 fn perturbed_masses(n: usize, m: usize, sink_order: &[usize]) -> (Vec<i64>, Vec<i64>) {
