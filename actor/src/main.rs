@@ -108,6 +108,12 @@ fn run(args: &Args, cfg: &TrainConfig, stop: &Arc<AtomicBool>) -> anyhow::Result
                 }
                 _ => tracing::warn!("unknown control command {}", command.command),
             }
+            vitals.paused.store(paused, Ordering::Relaxed);
+            if command.nonce != 0 {
+                vitals
+                    .applied_control
+                    .store(command.nonce, Ordering::Relaxed);
+            }
         }
         vitals.record(&actor);
         if !launcher.parent_alive() {
@@ -177,6 +183,10 @@ struct Vitals {
     last_progress_ms: AtomicU64,
     waiting_on_learner: AtomicBool,
     stopping: AtomicBool,
+    /// The last applied control command's nonce, and whether paused: for the
+    /// heartbeats that confirm commands.
+    applied_control: AtomicU64,
+    paused: AtomicBool,
 }
 
 fn now_ms() -> u64 {
@@ -237,6 +247,9 @@ fn spawn_heartbeat(
                     episodes: vitals.episodes.load(Ordering::Relaxed),
                     policy_version: vitals.policy_version.load(Ordering::Relaxed),
                     sent_at: now_ms() as f64 / 1e3,
+                    applied_control: vitals.applied_control.load(Ordering::Relaxed),
+                    paused: u32::from(vitals.paused.load(Ordering::Relaxed)),
+                    pad: 0,
                 };
                 if let Err(err) = health.send(beat) {
                     tracing::warn!("heartbeat not sent: {err}");

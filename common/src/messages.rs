@@ -275,6 +275,10 @@ pub struct Control {
     pub target: u32,
     /// Episodes, for `EVALUATE`.
     pub argument: u64,
+    /// Non-zero asks each actor it applies to to confirm it in its heartbeats
+    /// (`Heartbeat::applied_control`): a sample from a publisher that has gone
+    /// is not delivered, so `himaq control` keeps its publisher until then.
+    pub nonce: u64,
 }
 
 impl Control {
@@ -303,6 +307,11 @@ pub struct Heartbeat {
     pub policy_version: u64,
     /// Seconds since the Unix epoch, as f64.
     pub sent_at: f64,
+    /// The nonce of the last control command the actor applied (0: none).
+    pub applied_control: u64,
+    /// 1 while paused.
+    pub paused: u32,
+    pub pad: u32,
 }
 
 /// One finished episode, for metrics.

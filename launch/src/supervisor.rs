@@ -290,6 +290,7 @@ async fn supervise_async(
         command: Control::STOP,
         target: Control::ALL_ACTORS,
         argument: 0,
+        nonce: 0,
     });
     for slot in &mut actors {
         if let Some(child) = slot.child.as_mut() {

@@ -219,8 +219,9 @@ fn runtime_scenarios() {
     // deterministic episodes that are not learnt from.
     let control = |verb: &[&str]| {
         let (output, stdout, stderr) = run(binary("himaq").arg("control").arg(&run2).args(verb));
+        // Applied, not only sent: each actor confirms in its heartbeats.
         assert!(
-            output.status.success() && stdout.contains("sent to 2 subscriber"),
+            output.status.success() && stdout.contains("applied by 2 of 2 actor(s)"),
             "{verb:?}: {stdout}{stderr}"
         );
     };

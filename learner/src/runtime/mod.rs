@@ -518,6 +518,7 @@ fn open_round(
                 command: Control::EVALUATE,
                 target: actor as u32,
                 argument: n,
+                nonce: 0,
             })?;
         }
     }
