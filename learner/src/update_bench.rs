@@ -140,3 +140,17 @@ pub fn updates_per_second(
         updates_per_s: updates as f64 / start.elapsed().as_secs_f64(),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every variant the bench lists runs its update on the real shapes.
+    #[test]
+    fn every_variant_updates() {
+        for variant in Variant::ALL {
+            let row = updates_per_second(variant, 39, 64, 32, 0.05);
+            assert!(row.updates >= 10 && row.updates_per_s > 0.0, "{row:?}");
+        }
+    }
+}
