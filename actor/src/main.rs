@@ -108,7 +108,6 @@ fn run(args: &Args, cfg: &TrainConfig, stop: &Arc<AtomicBool>) -> anyhow::Result
                 }
                 _ => tracing::warn!("unknown control command {}", command.command),
             }
-            vitals.paused.store(paused, Ordering::Relaxed);
             if command.nonce != 0 {
                 vitals
                     .applied_control
@@ -183,10 +182,9 @@ struct Vitals {
     last_progress_ms: AtomicU64,
     waiting_on_learner: AtomicBool,
     stopping: AtomicBool,
-    /// The last applied control command's nonce, and whether paused: for the
-    /// heartbeats that confirm commands.
+    /// The last applied control command's nonce, for the heartbeats that
+    /// confirm commands.
     applied_control: AtomicU64,
-    paused: AtomicBool,
 }
 
 fn now_ms() -> u64 {
@@ -248,8 +246,6 @@ fn spawn_heartbeat(
                     policy_version: vitals.policy_version.load(Ordering::Relaxed),
                     sent_at: now_ms() as f64 / 1e3,
                     applied_control: vitals.applied_control.load(Ordering::Relaxed),
-                    paused: u32::from(vitals.paused.load(Ordering::Relaxed)),
-                    pad: 0,
                 };
                 if let Err(err) = health.send(beat) {
                     tracing::warn!("heartbeat not sent: {err}");

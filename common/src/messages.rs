@@ -309,9 +309,6 @@ pub struct Heartbeat {
     pub sent_at: f64,
     /// The nonce of the last control command the actor applied (0: none).
     pub applied_control: u64,
-    /// 1 while paused.
-    pub paused: u32,
-    pub pad: u32,
 }
 
 /// One finished episode, for metrics.
