@@ -378,17 +378,11 @@ impl<'a> Simplex<'a> {
         basis
     }
 
-    /// The basic cells as (first point, second point).
+    /// The basic cells (the parent cells of every node but the root, node 0) as
+    /// (first point, second point).
     fn basic_cells(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
-        let n = self.n;
-        (1..n + self.m).map(move |x| {
-            let up = self.parent.get(x);
-            if x < n {
-                (x, up - n)
-            } else {
-                (up, x - n)
-            }
-        })
+        let m = self.m;
+        (1..self.n + m).map(move |x| (self.parent_cell[x] / m, self.parent_cell[x] % m))
     }
 
     /// Parents, heights, thread, subtree ends and sizes of the basis tree
