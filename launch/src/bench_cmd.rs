@@ -43,16 +43,34 @@ fn learner(args: &BenchLearnerArgs) -> anyhow::Result<ExitCode> {
     }
     let mut rows = Vec::new();
     for variant in Variant::ALL {
-        let row = updates_per_second(variant, task.obs_dim(), codes, hidden, args.seconds);
-        if !args.json {
-            println!(
-                "  {:<18} batch {:>3}   {:>7.1} updates/s",
-                variant.name(),
-                row.batch_size,
-                row.updates_per_s
+        // Serial and two-thread updates side by side.
+        for parallel in [false, true] {
+            let row = updates_per_second(
+                variant,
+                parallel,
+                task.obs_dim(),
+                codes,
+                hidden,
+                args.seconds,
             );
+            if !args.json {
+                let serial = rows
+                    .last()
+                    .filter(|_| parallel)
+                    .map(|r: &himaq_learner::update_bench::UpdateBenchRow| {
+                        format!("   x{:.2} serial", row.updates_per_s / r.updates_per_s)
+                    })
+                    .unwrap_or_default();
+                println!(
+                    "  {:<18} {:<8} batch {:>3}   {:>7.1} updates/s{serial}",
+                    variant.name(),
+                    if parallel { "parallel" } else { "serial" },
+                    row.batch_size,
+                    row.updates_per_s
+                );
+            }
+            rows.push(row);
         }
-        rows.push(row);
     }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&rows)?);

@@ -11,6 +11,7 @@ pub mod curves;
 pub mod evaluation;
 pub mod human_data;
 pub mod optim;
+pub mod parallel;
 pub mod pretrain;
 pub mod replay;
 pub mod runtime;

@@ -71,21 +71,24 @@ fn main() -> anyhow::Result<()> {
         Algorithm::Rlpd | Algorithm::Iql => human_transitions(&cfg, &codebook)?,
     };
     let mut algo: Box<dyn algos::Algorithm> = match cfg.train.algo {
-        Algorithm::Rlpd => Box::new(DiscreteSac::new(
-            &cfg.sac,
-            cfg.rlpd.human_fraction,
-            cfg.train.gamma,
-            policy,
-            device,
-        )),
-        Algorithm::Sac => Box::new(DiscreteSac::new(
-            &cfg.sac,
-            0.0,
-            cfg.train.gamma,
-            policy,
-            device,
-        )),
-        Algorithm::Iql => Box::new(Iql::new(&cfg.iql, cfg.train.gamma, policy, device)),
+        Algorithm::Rlpd => Box::new(
+            DiscreteSac::new(
+                &cfg.sac,
+                cfg.rlpd.human_fraction,
+                cfg.train.gamma,
+                policy,
+                device,
+            )
+            .with_parallel(cfg.run.parallel_update),
+        ),
+        Algorithm::Sac => Box::new(
+            DiscreteSac::new(&cfg.sac, 0.0, cfg.train.gamma, policy, device)
+                .with_parallel(cfg.run.parallel_update),
+        ),
+        Algorithm::Iql => Box::new(
+            Iql::new(&cfg.iql, cfg.train.gamma, policy, device)
+                .with_parallel(cfg.run.parallel_update),
+        ),
     };
     let inputs = runtime::LearnerInputs {
         cfg: &cfg,

@@ -80,32 +80,34 @@ impl Adam {
 
     /// One Adam step from the gradients already accumulated.
     pub fn step(&mut self) {
+        self.step_on(false);
+    }
+
+    /// One Adam step, with the parameters split in two halves (by size) updated
+    /// on two threads at once when `parallel` (the same values either way).
+    pub fn step_on(&mut self, parallel: bool) {
         self.steps += 1;
         let (b1, b2) = (self.beta1, self.beta2);
-        let bias1 = 1.0 - b1.powi(self.steps as i32);
-        let bias2_sqrt = (1.0 - b2.powi(self.steps as i32)).sqrt();
-        let step_size = self.learning_rate / bias1;
-        // PyTorch's single-tensor Adam op for op (lerp_, mul_ + addcmul_, sqrt /
-        // bias + eps, addcdiv_), in place: the same rounding as the Python
-        // originals and three temporaries per parameter instead of nine (the
-        // optimizer steps took a quarter of an RLPD update).
-        tch::no_grad(|| {
-            for (i, (_, p)) in self.params.iter_mut().enumerate() {
-                let grad = p.grad();
-                if !grad.defined() {
-                    continue;
-                }
-                let m = &mut self.first_moment[i];
-                let _ = m.lerp_(&grad, 1.0 - b1);
-                let v = &mut self.second_moment[i];
-                let _ = v.g_mul_scalar_(b2);
-                let _ = v.addcmul_(&(&grad * (1.0 - b2)), &grad);
-                let mut denom = v.sqrt();
-                let _ = denom.g_div_scalar_(bias2_sqrt);
-                let _ = denom.g_add_scalar_(self.eps);
-                let _ = p.addcdiv_(&(&*m * -step_size), &denom);
-            }
-        });
+        let scalars = StepScalars {
+            beta1: b1,
+            beta2: b2,
+            bias2_sqrt: (1.0 - b2.powi(self.steps as i32)).sqrt(),
+            step_size: self.learning_rate / (1.0 - b1.powi(self.steps as i32)),
+            eps: self.eps,
+        };
+        let half = if parallel {
+            half_by_size(&self.params)
+        } else {
+            self.params.len()
+        };
+        let (p0, p1) = self.params.split_at_mut(half);
+        let (m0, m1) = self.first_moment.split_at_mut(half);
+        let (v0, v1) = self.second_moment.split_at_mut(half);
+        crate::parallel::join(
+            parallel,
+            || adam_update(p0, m0, v0, &scalars),
+            || adam_update(p1, m1, v1, &scalars),
+        );
     }
 
     pub fn backward_step(&mut self, loss: &Tensor) {
@@ -168,6 +170,61 @@ impl Adam {
         }
         Ok(())
     }
+}
+
+/// The per-step constants of Adam's update.
+struct StepScalars {
+    beta1: f64,
+    beta2: f64,
+    bias2_sqrt: f64,
+    step_size: f64,
+    eps: f64,
+}
+
+/// PyTorch's single-tensor Adam op for op (lerp_, mul_ + addcmul_, sqrt / bias +
+/// eps, addcdiv_), in place: the same rounding as the Python originals and three
+/// temporaries per parameter instead of nine (the optimizer steps took a quarter
+/// of an RLPD update).
+fn adam_update(
+    params: &mut [(String, Tensor)],
+    first_moment: &mut [Tensor],
+    second_moment: &mut [Tensor],
+    c: &StepScalars,
+) {
+    tch::no_grad(|| {
+        for (((_, p), m), v) in params.iter_mut().zip(first_moment).zip(second_moment) {
+            let grad = p.grad();
+            if !grad.defined() {
+                continue;
+            }
+            let _ = m.lerp_(&grad, 1.0 - c.beta1);
+            let _ = v.g_mul_scalar_(c.beta2);
+            let _ = v.addcmul_(&(&grad * (1.0 - c.beta2)), &grad);
+            let mut denom = v.sqrt();
+            let _ = denom.g_div_scalar_(c.bias2_sqrt);
+            let _ = denom.g_add_scalar_(c.eps);
+            let _ = p.addcdiv_(&(&*m * -c.step_size), &denom);
+        }
+    });
+}
+
+/// Where to cut `params` so that both sides hold about as many numbers.
+fn half_by_size(params: &[(String, Tensor)]) -> usize {
+    let total: i64 = params.iter().map(|(_, p)| p.numel() as i64).sum();
+    let mut before = 0i64;
+    for (i, (_, p)) in params.iter().enumerate() {
+        let after = before + p.numel() as i64;
+        if 2 * after >= total {
+            // Cut before or after this parameter, whichever is nearer the middle.
+            return if total - 2 * before <= 2 * after - total {
+                i
+            } else {
+                i + 1
+            };
+        }
+        before = after;
+    }
+    params.len()
 }
 
 /// Polyak averaging: target <- (1 - tau) target + tau online, for variables with

@@ -53,6 +53,8 @@ impl Variant {
 pub struct UpdateBenchRow {
     pub variant: Variant,
     pub batch_size: usize,
+    /// Independent networks of an update on two threads at once.
+    pub parallel: bool,
     pub updates: u64,
     pub updates_per_s: f64,
 }
@@ -76,9 +78,11 @@ fn random_replay(len: usize, obs_dim: usize, codes: usize, rng: &mut ChaCha8Rng)
 }
 
 /// Updates per second of `variant` over about `seconds` (after a second of
-/// warm-up), with the default hyperparameters and `hidden` units.
+/// warm-up), with the default hyperparameters and `hidden` units; `parallel`:
+/// the update's independent networks on two threads at once.
 pub fn updates_per_second(
     variant: Variant,
+    parallel: bool,
     obs_dim: usize,
     codes: usize,
     hidden: usize,
@@ -101,18 +105,15 @@ pub fn updates_per_second(
         Variant::Iql => {
             let cfg = IqlConfig::default();
             (
-                Box::new(Iql::new(&cfg, 0.99, policy, Device::Cpu)),
+                Box::new(Iql::new(&cfg, 0.99, policy, Device::Cpu).with_parallel(parallel)),
                 cfg.batch_size,
             )
         }
         _ => (
-            Box::new(DiscreteSac::new(
-                &sac,
-                human_fraction,
-                0.99,
-                policy,
-                Device::Cpu,
-            )),
+            Box::new(
+                DiscreteSac::new(&sac, human_fraction, 0.99, policy, Device::Cpu)
+                    .with_parallel(parallel),
+            ),
             sac.batch_size,
         ),
     };
@@ -136,6 +137,7 @@ pub fn updates_per_second(
     UpdateBenchRow {
         variant,
         batch_size,
+        parallel,
         updates,
         updates_per_s: updates as f64 / start.elapsed().as_secs_f64(),
     }
@@ -149,8 +151,10 @@ mod tests {
     #[test]
     fn every_variant_updates() {
         for variant in Variant::ALL {
-            let row = updates_per_second(variant, 39, 64, 32, 0.05);
-            assert!(row.updates >= 10 && row.updates_per_s > 0.0, "{row:?}");
+            for parallel in [false, true] {
+                let row = updates_per_second(variant, parallel, 39, 64, 32, 0.05);
+                assert!(row.updates >= 10 && row.updates_per_s > 0.0, "{row:?}");
+            }
         }
     }
 }

@@ -23,6 +23,11 @@ pub struct RunSection {
     /// learner of `himaq train`, which then takes the cores the actors leave (at
     /// least one).
     pub torch_threads: usize,
+    /// The learner computes an update's independent networks (discrete SAC's
+    /// actor, critic halves and target critics; IQL's policy beside its value and
+    /// critics) on two threads at once: the same numbers, sooner when a core has
+    /// time to spare.
+    pub parallel_update: bool,
 }
 
 impl Default for RunSection {
@@ -33,6 +38,7 @@ impl Default for RunSection {
             out: None,
             device: DeviceChoice::Cpu,
             torch_threads: 0,
+            parallel_update: true,
         }
     }
 }

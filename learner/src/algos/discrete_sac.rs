@@ -10,6 +10,12 @@
 //!    minimum (two critics, MAQ) or mean (an ensemble, reference RLPD);
 //! 4. temperature (optional): towards entropy `target_entropy_ratio * ln |codes|`;
 //! 5. every `target_update_every` updates, Polyak-average the target critics.
+//!
+//! With `parallel` (the default) independent networks of these steps run on two
+//! threads at once (the actor and half the critics here, the target critics and
+//! the other half there; then each half's backward pass, Adam's halves, the
+//! updated critics' halves, the actor's step beside Polyak's): bit for bit the
+//! same numbers, see [`crate::parallel`].
 
 use std::collections::HashMap;
 
@@ -19,9 +25,10 @@ use rand::seq::index::sample;
 use rand_chacha::ChaCha8Rng;
 use tch::{Device, Kind, TchError, Tensor};
 
-use super::networks::CriticEnsemble;
+use super::networks::{forward_members, CriticEnsemble};
 use super::{counter, load_variables, named_variables, Algorithm, Data, UpdateStats};
 use crate::optim::{soft_update, Adam};
+use crate::parallel::join;
 use crate::replay::Batch;
 
 pub struct DiscreteSac {
@@ -40,6 +47,8 @@ pub struct DiscreteSac {
     temperature_opt: Adam,
     target_entropy: f64,
     updates: u64,
+    /// Independent networks on two threads at once (same results).
+    parallel: bool,
 }
 
 impl DiscreteSac {
@@ -88,7 +97,14 @@ impl DiscreteSac {
             temperature_vs,
             log_temperature,
             updates: 0,
+            parallel: true,
         }
+    }
+
+    /// Whether independent networks of an update run on two threads at once.
+    pub fn with_parallel(mut self, parallel: bool) -> Self {
+        self.parallel = parallel;
+        self
     }
 
     fn temperature(&self) -> f64 {
@@ -120,36 +136,63 @@ impl DiscreteSac {
             Batch::concat(online_part, data.human.sample(human, rng, device))
         })
     }
+}
 
-    /// min over a random subset of the target critics: (B x codes).
-    fn target_minimum(&self, next_states: &Tensor, rng: &mut ChaCha8Rng) -> Tensor {
-        let all = self.target_critics.forward(next_states);
-        let n = self.target_critics.len();
-        let chosen = if self.cfg.target_subset < n {
-            let picked: Vec<i64> = sample(rng, n, self.cfg.target_subset)
-                .into_iter()
-                .map(|i| i as i64)
-                .collect();
-            all.index_select(0, &Tensor::from_slice(&picked).to(all.device()))
-        } else {
-            all
-        };
-        chosen.amin(0, false)
-    }
+/// min over a random subset of the target critics: (B x codes).
+fn target_minimum(
+    targets: &CriticEnsemble,
+    next_states: &Tensor,
+    subset: usize,
+    rng: &mut ChaCha8Rng,
+) -> Tensor {
+    let all = targets.forward(next_states);
+    let n = targets.len();
+    let chosen = if subset < n {
+        let picked: Vec<i64> = sample(rng, n, subset)
+            .into_iter()
+            .map(|i| i as i64)
+            .collect();
+        all.index_select(0, &Tensor::from_slice(&picked).to(all.device()))
+    } else {
+        all
+    };
+    chosen.amin(0, false)
 }
 
 impl Algorithm for DiscreteSac {
     fn update(&mut self, data: &Data<'_>, rng: &mut ChaCha8Rng) -> Option<UpdateStats> {
         let b = self.sample(data, rng)?;
         let alpha = self.temperature();
+        let parallel = self.parallel;
 
-        // 1. Soft Bellman target through the policy's expectation at s'.
+        // 1. The forward passes nothing of this update changes, in two halves: here
+        //    the actor (at s' for the target, at s for its own loss) and the first
+        //    critics; there the target critics and the other critics.
+        let (front, back) = self.critics.halves_mut();
+        let (actor, targets) = (&self.actor, &mut self.target_critics);
+        let subset = self.cfg.target_subset;
+        let (states_there, next_states_there) =
+            (b.states.shallow_clone(), b.next_states.shallow_clone());
+        let ((next_log_probs, log_probs, mut q_members), (next_q, q_back)) = join(
+            parallel,
+            || {
+                let next_log_probs =
+                    tch::no_grad(|| actor.logits(&b.next_states).log_softmax(1, Kind::Float));
+                let log_probs = actor.logits(&b.states).log_softmax(1, Kind::Float);
+                (next_log_probs, log_probs, forward_members(front, &b.states))
+            },
+            move || {
+                let next_q =
+                    tch::no_grad(|| target_minimum(targets, &next_states_there, subset, rng));
+                (next_q, forward_members(back, &states_there))
+            },
+        );
+        q_members.extend(q_back);
+
+        // The soft Bellman target through the policy's expectation at s'.
         let target: Tensor = tch::no_grad(|| {
-            let next_logits = self.actor.logits(&b.next_states);
-            let next_log_probs = next_logits.log_softmax(1, Kind::Float);
             let next_probs = next_log_probs.exp();
-            let next_q = self.target_minimum(&b.next_states, rng);
-            let next_value = (next_probs * (next_q - next_log_probs * alpha)).sum_dim_intlist(
+            let next_value = (next_probs * (next_q - &next_log_probs * alpha)).sum_dim_intlist(
                 1,
                 false,
                 Kind::Float,
@@ -157,34 +200,67 @@ impl Algorithm for DiscreteSac {
             &b.rewards + (&b.terminals * -1.0 + 1.0) * next_value * self.gamma
         });
 
-        // 2. Critics regress onto it.
-        let q_all = self.critics.forward(&b.states);
-        let index = b
-            .codes
-            .view([1, -1, 1])
-            .expand([q_all.size()[0], -1, 1], false);
-        let q_taken = q_all.gather(2, &index, false).squeeze_dim(2);
-        let critic_loss = (&q_taken - target.unsqueeze(0))
-            .square()
-            .mean_dim(1, false, Kind::Float)
-            .sum(Kind::Float);
-        self.critic_opt.backward_step(&critic_loss);
+        // 2. Critics regress onto it, each member's loss back-propagated on the
+        //    thread that computed its forward pass.
+        let codes = b.codes.unsqueeze(1);
+        let q_taken: Vec<Tensor> = q_members
+            .iter()
+            .map(|q| q.gather(1, &codes, false).squeeze_dim(1))
+            .collect();
+        let losses: Vec<Tensor> = q_taken
+            .iter()
+            .map(|q| (q - &target).square().mean(Kind::Float))
+            .collect();
+        let half = self.critics.front_len();
+        let losses_there: Vec<Tensor> = losses[half..].iter().map(|l| l.shallow_clone()).collect();
+        self.critic_opt.zero_grad();
+        join(
+            parallel,
+            || losses[..half].iter().for_each(|l| l.backward()),
+            move || losses_there.iter().for_each(|l| l.backward()),
+        );
+        self.critic_opt.step_on(parallel);
+        let critic_loss: f64 = losses.iter().map(|l| l.double_value(&[])).sum();
+        let q_all = Tensor::stack(&q_members, 0).detach();
+        let q_taken = Tensor::stack(&q_taken, 0).detach();
 
-        // 3. Actor: the expected soft advantage under its own distribution.
+        // 3. Actor: the expected soft advantage under its own distribution, against
+        //    the updated critics.
+        let (front, back) = self.critics.halves_mut();
+        let states_there = b.states.shallow_clone();
+        let (mut q_now, q_back) = join(
+            parallel,
+            || tch::no_grad(|| forward_members(front, &b.states)),
+            move || tch::no_grad(|| forward_members(back, &states_there)),
+        );
+        q_now.extend(q_back);
         let q_pi = tch::no_grad(|| {
-            let q = self.critics.forward(&b.states);
-            if self.critics.len() <= 2 {
+            let q = Tensor::stack(&q_now, 0);
+            if q_now.len() <= 2 {
                 q.amin(0, false)
             } else {
                 q.mean_dim(0, false, Kind::Float)
             }
         });
-        let log_probs = self.actor.logits(&b.states).log_softmax(1, Kind::Float);
         let probs = log_probs.exp();
         let actor_loss = (&probs * (&log_probs * alpha - q_pi))
             .sum_dim_intlist(1, false, Kind::Float)
             .mean(Kind::Float);
-        self.actor_opt.backward_step(&actor_loss);
+        // The actor's step and (5, every `target_update_every` updates) the target
+        // critics' at once: neither reads what the other writes.
+        self.updates += 1;
+        let polyak_due = self.updates.is_multiple_of(self.cfg.target_update_every);
+        let (actor_opt, tau) = (&mut self.actor_opt, self.cfg.tau);
+        let (online, targets) = (&self.critics.vs, &mut self.target_critics.vs);
+        join(
+            parallel,
+            || actor_opt.backward_step(&actor_loss),
+            move || {
+                if polyak_due {
+                    soft_update(targets, online, tau);
+                }
+            },
+        );
         let entropy = tch::no_grad(|| {
             -(&probs * &log_probs)
                 .sum_dim_intlist(1, false, Kind::Float)
@@ -198,11 +274,6 @@ impl Algorithm for DiscreteSac {
             self.temperature_opt.backward_step(&loss);
         }
 
-        // 5. Target critics.
-        self.updates += 1;
-        if self.updates.is_multiple_of(self.cfg.target_update_every) {
-            soft_update(&mut self.target_critics.vs, &self.critics.vs, self.cfg.tau);
-        }
         // How often the policy's argmax is the human's code on the human half: a
         // learning signal a person (and the CI test) can read off the metrics.
         let human_rows = b.states.size()[0] - self.online_rows() as i64;
@@ -221,11 +292,9 @@ impl Algorithm for DiscreteSac {
             // The critics' advantage of the human's code over the average code at
             // human states: rises above 0 as they learn what the human data shows.
             let gap = tch::no_grad(|| {
-                let q =
-                    q_all
-                        .detach()
-                        .amin(0, false)
-                        .narrow(0, self.online_rows() as i64, human_rows);
+                let q = q_all
+                    .amin(0, false)
+                    .narrow(0, self.online_rows() as i64, human_rows);
                 let taken = q.gather(
                     1,
                     &b.codes
@@ -240,7 +309,7 @@ impl Algorithm for DiscreteSac {
             extra.push(("human_advantage", gap));
         }
         let mut stats = vec![
-            ("critic_loss", critic_loss.double_value(&[])),
+            ("critic_loss", critic_loss),
             ("actor_loss", actor_loss.double_value(&[])),
             ("q_mean", q_taken.mean(Kind::Float).double_value(&[])),
             ("target_mean", target.mean(Kind::Float).double_value(&[])),

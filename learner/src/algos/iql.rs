@@ -11,6 +11,10 @@
 //!
 //! Every network's gradient norm is clipped at `gradient_clip`. The critics read
 //! the code one-hot next to the state, as MAQ's do.
+//!
+//! Step 3 reads only values computed before steps 1 and 2 change anything, so with
+//! `parallel` (the default) it runs on a second thread while they run here: bit
+//! for bit the same numbers, see [`crate::parallel`].
 
 use std::collections::HashMap;
 
@@ -24,6 +28,7 @@ use tch::{Device, Kind, TchError, Tensor};
 
 use super::{counter, load_variables, named_variables, Algorithm, Data, UpdateStats};
 use crate::optim::{soft_update, Adam};
+use crate::parallel::join;
 use crate::replay::Batch;
 
 /// Two critics Q(s, onehot(a)) -> scalar.
@@ -59,6 +64,8 @@ pub struct Iql {
     value: nn::Sequential,
     value_opt: Adam,
     updates: u64,
+    /// The policy step on a second thread (same results).
+    parallel: bool,
 }
 
 impl Iql {
@@ -86,7 +93,15 @@ impl Iql {
             value_vs,
             value,
             updates: 0,
+            parallel: true,
         }
+    }
+
+    /// Whether the policy step runs on a second thread beside the value and critic
+    /// steps.
+    pub fn with_parallel(mut self, parallel: bool) -> Self {
+        self.parallel = parallel;
+        self
     }
 
     /// Offline: human data only. Online: uniform over human and online together.
@@ -119,43 +134,61 @@ impl Iql {
 
         // 1. V(s) towards the expectile of the target Q-values.
         let v = self.value.forward(&b.states).squeeze_dim(1);
-        let diff = &target_q - &v;
-        let weight = (diff.lt(0.0).to_kind(Kind::Float) - self.cfg.expectile).abs();
-        let value_loss = (weight * diff.square()).mean(Kind::Float);
-        self.value_opt
-            .backward_step_clip(&value_loss, self.cfg.gradient_clip);
-
-        // 2. Q(s, a) towards r + gamma V(s').
-        let target: Tensor = tch::no_grad(|| {
-            let next_v = self.value.forward(&b.next_states).squeeze_dim(1);
-            &b.rewards + (&b.terminals * -1.0 + 1.0) * next_v * self.gamma
-        });
-        let q = self.critics.forward(&b.states, &onehot);
-        let critic_loss = (&q - target.unsqueeze(0))
-            .square()
-            .mean_dim(1, false, Kind::Float)
-            .sum(Kind::Float);
-        self.critic_opt
-            .backward_step_clip(&critic_loss, self.cfg.gradient_clip);
-
-        // 3. Advantage-weighted regression onto the data's codes.
+        // The weights of step 3 (from V before its step).
         let weights = tch::no_grad(|| {
             ((&target_q - v.detach()) * self.cfg.temperature)
                 .exp()
                 .clamp_max(self.cfg.max_weight)
         });
-        let log_prob = self
-            .policy
-            .logits(&b.states)
-            .log_softmax(1, Kind::Float)
-            .gather(1, &b.codes.unsqueeze(1), false)
-            .squeeze_dim(1);
-        let policy_loss = -(&weights * log_prob).mean(Kind::Float);
-        self.policy_opt
-            .backward_step_clip(&policy_loss, self.cfg.gradient_clip);
 
-        // 4. Target critics.
-        soft_update(&mut self.target_critics.vs, &self.critics.vs, self.cfg.tau);
+        // 3. (on the second thread) advantage-weighted regression onto the data's
+        //    codes.
+        let (policy, policy_opt, clip) = (
+            &mut self.policy,
+            &mut self.policy_opt,
+            self.cfg.gradient_clip,
+        );
+        let (states_there, codes_there, weights_there) = (
+            b.states.shallow_clone(),
+            b.codes.shallow_clone(),
+            weights.shallow_clone(),
+        );
+        let policy_step = move || {
+            let log_prob = policy
+                .logits(&states_there)
+                .log_softmax(1, Kind::Float)
+                .gather(1, &codes_there.unsqueeze(1), false)
+                .squeeze_dim(1);
+            let policy_loss = -(&weights_there * log_prob).mean(Kind::Float);
+            policy_opt.backward_step_clip(&policy_loss, clip);
+            policy_loss
+        };
+        let value_and_critic_steps = || {
+            let diff = &target_q - &v;
+            let weight = (diff.lt(0.0).to_kind(Kind::Float) - self.cfg.expectile).abs();
+            let value_loss = (weight * diff.square()).mean(Kind::Float);
+            self.value_opt
+                .backward_step_clip(&value_loss, self.cfg.gradient_clip);
+
+            // 2. Q(s, a) towards r + gamma V(s').
+            let target: Tensor = tch::no_grad(|| {
+                let next_v = self.value.forward(&b.next_states).squeeze_dim(1);
+                &b.rewards + (&b.terminals * -1.0 + 1.0) * next_v * self.gamma
+            });
+            let q = self.critics.forward(&b.states, &onehot);
+            let critic_loss = (&q - target.unsqueeze(0))
+                .square()
+                .mean_dim(1, false, Kind::Float)
+                .sum(Kind::Float);
+            self.critic_opt
+                .backward_step_clip(&critic_loss, self.cfg.gradient_clip);
+
+            // 4. Target critics.
+            soft_update(&mut self.target_critics.vs, &self.critics.vs, self.cfg.tau);
+            (value_loss, critic_loss, q)
+        };
+        let ((value_loss, critic_loss, q), policy_loss) =
+            join(self.parallel, value_and_critic_steps, policy_step);
         self.updates += 1;
         UpdateStats(vec![
             ("value_loss", value_loss.double_value(&[])),

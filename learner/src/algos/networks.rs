@@ -43,15 +43,25 @@ impl CriticEnsemble {
 
     /// Q-values of every member: (critics x B x codes).
     pub fn forward(&self, obs: &Tensor) -> Tensor {
-        Tensor::stack(
-            &self
-                .members
-                .iter()
-                .map(|m| m.forward(obs))
-                .collect::<Vec<_>>(),
-            0,
-        )
+        Tensor::stack(&forward_members(&self.members, obs), 0)
     }
+
+    /// The members in two halves (the first one larger when their number is odd),
+    /// for computing them on two threads at once.
+    pub fn halves_mut(&mut self) -> (&mut [nn::Sequential], &mut [nn::Sequential]) {
+        let half = self.front_len();
+        self.members.split_at_mut(half)
+    }
+
+    /// How many members the first of [`Self::halves_mut`] holds.
+    pub fn front_len(&self) -> usize {
+        self.members.len().div_ceil(2)
+    }
+}
+
+/// Each member's Q-values (B x codes).
+pub fn forward_members(members: &[nn::Sequential], obs: &Tensor) -> Vec<Tensor> {
+    members.iter().map(|m| m.forward(obs)).collect()
 }
 
 /// Linear, [LayerNorm], ReLU, Linear, [LayerNorm], ReLU, Linear; layers named as

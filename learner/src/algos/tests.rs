@@ -235,6 +235,58 @@ fn state_round_trips_and_training_continues_identically() {
     assert_eq!(run(None), run(Some(17)));
 }
 
+/// Running independent networks on two threads changes no bit: every network,
+/// target, optimizer moment and counter equal after the same updates, for MAQ's
+/// two critics, for reference RLPD's LayerNorm ensemble with random-subset
+/// targets (which draws from the rng inside the second thread's share) and for
+/// IQL.
+#[test]
+fn parallel_updates_equal_serial_ones_bit_for_bit() {
+    let _guard = serial();
+    let ensemble = DiscreteSacConfig {
+        critics: 5,
+        target_subset: 2,
+        critic_layer_norm: true,
+        learn_temperature: true,
+        ..sac_config()
+    };
+    for cfg in [sac_config(), ensemble] {
+        let run = |parallel: bool| -> Vec<(String, Tensor)> {
+            let mut rng = ChaCha8Rng::seed_from_u64(3);
+            let online = random_data(256, &mut rng);
+            let human = random_data(128, &mut rng);
+            let mut sac = DiscreteSac::new(&cfg, 0.5, 0.99, seeded_policy(), Device::Cpu)
+                .with_parallel(parallel);
+            train(&mut sac, &online, &human, 30, &mut rng);
+            sac.state_tensors()
+        };
+        let (serial_run, parallel_run) = (run(false), run(true));
+        assert_eq!(serial_run.len(), parallel_run.len());
+        for ((name, a), (other, b)) in serial_run.iter().zip(&parallel_run) {
+            assert_eq!(name, other);
+            assert!(
+                a.equal(b),
+                "{name} differs between serial and parallel updates"
+            );
+        }
+    }
+    let iql = |parallel: bool| -> Vec<(String, Tensor)> {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let online = random_data(256, &mut rng);
+        let human = random_data(128, &mut rng);
+        let cfg = IqlConfig::default();
+        let mut iql = Iql::new(&cfg, 0.99, seeded_policy(), Device::Cpu).with_parallel(parallel);
+        train(&mut iql, &online, &human, 30, &mut rng);
+        iql.state_tensors()
+    };
+    for ((name, a), (_, b)) in iql(false).iter().zip(&iql(true)) {
+        assert!(
+            a.equal(b),
+            "IQL's {name} differs between serial and parallel updates"
+        );
+    }
+}
+
 /// libtorch's generator is global: tests that seed it run one at a time.
 static TORCH_SEED: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
