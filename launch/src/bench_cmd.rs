@@ -43,32 +43,36 @@ fn learner(args: &BenchLearnerArgs) -> anyhow::Result<ExitCode> {
     }
     let mut rows = Vec::new();
     for variant in Variant::ALL {
-        // Serial and two-thread updates side by side.
-        for parallel in [false, true] {
+        // Side by side: libtorch's optimizer ops, then the fused pass, then the
+        // fused pass with the update on two threads; each against the row before.
+        let mut before: Option<f64> = None;
+        for (parallel, fused, label) in [
+            (false, false, "serial, optimizer ops"),
+            (false, true, "serial, fused"),
+            (true, true, "parallel, fused"),
+        ] {
             let row = updates_per_second(
                 variant,
                 parallel,
+                fused,
                 task.obs_dim(),
                 codes,
                 hidden,
                 args.seconds,
             );
             if !args.json {
-                let serial = rows
-                    .last()
-                    .filter(|_| parallel)
-                    .map(|r: &himaq_learner::update_bench::UpdateBenchRow| {
-                        format!("   x{:.2} serial", row.updates_per_s / r.updates_per_s)
-                    })
+                let ratio = before
+                    .map(|b| format!("   x{:.2} the row above", row.updates_per_s / b))
                     .unwrap_or_default();
                 println!(
-                    "  {:<18} {:<8} batch {:>3}   {:>7.1} updates/s{serial}",
+                    "  {:<18} {:<22} batch {:>3}   {:>7.1} updates/s{ratio}",
                     variant.name(),
-                    if parallel { "parallel" } else { "serial" },
+                    label,
                     row.batch_size,
                     row.updates_per_s
                 );
             }
+            before = Some(row.updates_per_s);
             rows.push(row);
         }
     }

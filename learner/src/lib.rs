@@ -9,6 +9,7 @@ pub mod bench;
 pub mod checkpoint;
 pub mod curves;
 pub mod evaluation;
+pub mod fused;
 pub mod human_data;
 pub mod optim;
 pub mod parallel;

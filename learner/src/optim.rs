@@ -8,6 +8,8 @@ use std::collections::HashMap;
 use tch::nn::VarStore;
 use tch::{Kind, TchError, Tensor};
 
+use crate::fused;
+
 pub struct Adam {
     /// Trainable parameters, sorted by name (a stable order for saving).
     params: Vec<(String, Tensor)>,
@@ -18,6 +20,7 @@ pub struct Adam {
     beta1: f64,
     beta2: f64,
     eps: f64,
+    arithmetic: Arithmetic,
 }
 
 impl Adam {
@@ -41,6 +44,7 @@ impl Adam {
             beta1: 0.9,
             beta2: 0.999,
             eps: 1e-8,
+            arithmetic: Arithmetic::Fused,
         }
     }
 
@@ -94,6 +98,7 @@ impl Adam {
             bias2_sqrt: (1.0 - b2.powi(self.steps as i32)).sqrt(),
             step_size: self.learning_rate / (1.0 - b1.powi(self.steps as i32)),
             eps: self.eps,
+            arithmetic: self.arithmetic,
         };
         let half = if parallel {
             half_by_size(&self.params)
@@ -179,33 +184,85 @@ struct StepScalars {
     bias2_sqrt: f64,
     step_size: f64,
     eps: f64,
+    arithmetic: Arithmetic,
 }
 
-/// PyTorch's single-tensor Adam op for op (lerp_, mul_ + addcmul_, sqrt / bias +
-/// eps, addcdiv_), in place: the same rounding as the Python originals and three
-/// temporaries per parameter instead of nine (the optimizer steps took a quarter
-/// of an RLPD update).
+/// How an Adam step computes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Arithmetic {
+    /// One pass per parameter (`crate::fused`, its sqrt correctly rounded) where it
+    /// applies and is enabled; else PyTorch's op sequence on libtorch, whose f32
+    /// sqrt on the CPU is MKL's (one unit in the last place off the correctly
+    /// rounded one for about one value in six; the rest is the same arithmetic).
+    Fused,
+    /// The op sequence with a correctly rounded sqrt: what the fused pass is
+    /// tested against, bit for bit.
+    #[cfg(test)]
+    ExactSqrtOps,
+}
+
+impl StepScalars {
+    fn as_f32(&self) -> fused::AdamConstants {
+        fused::AdamConstants {
+            first_weight: (1.0 - self.beta1) as f32,
+            beta2: self.beta2 as f32,
+            second_weight: (1.0 - self.beta2) as f32,
+            bias2_sqrt: self.bias2_sqrt as f32,
+            neg_step_size: -self.step_size as f32,
+            eps: self.eps as f32,
+        }
+    }
+}
+
+/// One Adam step of each parameter that has a gradient: the fused pass where it
+/// applies, else [`adam_update_ops`].
 fn adam_update(
     params: &mut [(String, Tensor)],
     first_moment: &mut [Tensor],
     second_moment: &mut [Tensor],
     c: &StepScalars,
 ) {
+    let constants = c.as_f32();
     tch::no_grad(|| {
         for (((_, p), m), v) in params.iter_mut().zip(first_moment).zip(second_moment) {
             let grad = p.grad();
             if !grad.defined() {
                 continue;
             }
-            let _ = m.lerp_(&grad, 1.0 - c.beta1);
-            let _ = v.g_mul_scalar_(c.beta2);
-            let _ = v.addcmul_(&(&grad * (1.0 - c.beta2)), &grad);
-            let mut denom = v.sqrt();
-            let _ = denom.g_div_scalar_(c.bias2_sqrt);
-            let _ = denom.g_add_scalar_(c.eps);
-            let _ = p.addcdiv_(&(&*m * -c.step_size), &denom);
+            let done =
+                c.arithmetic == Arithmetic::Fused && fused::adam_step(p, &grad, m, v, &constants);
+            if !done {
+                adam_update_ops(p, &grad, m, v, c);
+            }
         }
     });
+}
+
+/// PyTorch's single-tensor Adam op for op (lerp_, mul_ + addcmul_, sqrt / bias +
+/// eps, addcdiv_), in place, with three temporaries per parameter instead of nine.
+fn adam_update_ops(p: &mut Tensor, grad: &Tensor, m: &mut Tensor, v: &mut Tensor, c: &StepScalars) {
+    let _ = m.lerp_(grad, 1.0 - c.beta1);
+    let _ = v.g_mul_scalar_(c.beta2);
+    let _ = v.addcmul_(&(grad * (1.0 - c.beta2)), grad);
+    let mut denom = match c.arithmetic {
+        #[cfg(test)]
+        Arithmetic::ExactSqrtOps => correctly_rounded_sqrt(v),
+        _ => v.sqrt(),
+    };
+    let _ = denom.g_div_scalar_(c.bias2_sqrt);
+    let _ = denom.g_add_scalar_(c.eps);
+    let _ = p.addcdiv_(&(&*m * -c.step_size), &denom);
+}
+
+/// sqrt rounded to nearest, as IEEE 754 (and CUDA) have it: through f64 it is
+/// (53 bits are more than 2 x 24 + 2, so rounding twice rounds as once).
+#[cfg(test)]
+fn correctly_rounded_sqrt(v: &Tensor) -> Tensor {
+    if v.kind() == Kind::Float && v.device() == tch::Device::Cpu {
+        v.to_kind(Kind::Double).sqrt().to_kind(Kind::Float)
+    } else {
+        v.sqrt()
+    }
 }
 
 /// Where to cut `params` so that both sides hold about as many numbers.
@@ -230,12 +287,19 @@ fn half_by_size(params: &[(String, Tensor)]) -> usize {
 /// Polyak averaging: target <- (1 - tau) target + tau online, for variables with
 /// the same names in both stores.
 pub fn soft_update(target: &mut VarStore, online: &VarStore, tau: f64) {
+    soft_update_with(target, online, tau, true);
+}
+
+fn soft_update_with(target: &mut VarStore, online: &VarStore, tau: f64, fused: bool) {
     let online = online.variables();
     tch::no_grad(|| {
         for (name, mut t) in target.variables() {
-            // (1 - tau) t + tau o, in place (the same rounding).
-            let _ = t.g_mul_scalar_(1.0 - tau);
-            let _ = t.g_add_(&(&online[&name] * tau));
+            let o = &online[&name];
+            if !(fused && fused::polyak(&mut t, o, tau)) {
+                // (1 - tau) t + tau o, in place (the same rounding).
+                let _ = t.g_mul_scalar_(1.0 - tau);
+                let _ = t.g_add_(&(o * tau));
+            }
         }
     });
 }
@@ -310,6 +374,139 @@ mod tests {
                 a.equal(&vs_b.variables()[&name]),
                 "{name} differs after resume"
             );
+        }
+    }
+
+    /// Values of either sign from 1e-26 to 1e13, with 5% zeros and 5% subnormals
+    /// (where MKL's sqrt is slow).
+    fn wide_range(n: i64, seed: i64) -> Tensor {
+        tch::manual_seed(seed);
+        let exponent = Tensor::rand([n], (Kind::Float, Device::Cpu)) * 90.0 - 60.0;
+        let sign = (Tensor::rand([n], (Kind::Float, Device::Cpu)) - 0.5).sign();
+        let values = exponent.exp() * sign;
+        let pick = Tensor::rand([n], (Kind::Float, Device::Cpu));
+        let values = values.where_self(&pick.ge(0.1), &Tensor::zeros_like(&values));
+        values.where_self(
+            &pick.lt(0.05).logical_not(),
+            &(Tensor::ones_like(&values) * 1e-41),
+        )
+    }
+
+    /// 40 steps of the fused pass and of the op sequence with an exact sqrt, from
+    /// the same wide-range parameters and moments, agree in every bit.
+    fn adam_steps_match_on_wide_values(beta1: f64) {
+        let n = 100_003;
+        let p = wide_range(n, 1);
+        let m = wide_range(n, 2);
+        let v = wide_range(n, 3).abs();
+        // Leaves whose gradient is set to `grad` exactly: d/dp sum(p * grad) = grad.
+        let leaf = || vec![("p".to_string(), p.copy().set_requires_grad(true))];
+        let (mut fused_p, mut ops_p) = (leaf(), leaf());
+        let (mut fused_m, mut ops_m) = (vec![m.copy()], vec![m.copy()]);
+        let (mut fused_v, mut ops_v) = (vec![v.copy()], vec![v.copy()]);
+        for step in 1..=40 {
+            let grad = wide_range(n, 100 + step);
+            for params in [&mut fused_p, &mut ops_p] {
+                params[0].1.zero_grad();
+                (&params[0].1 * &grad).sum(Kind::Float).backward();
+            }
+            let (p, g) = (&fused_p[0].1, fused_p[0].1.grad());
+            assert!(fused::applies(&[p, &g, &fused_m[0], &fused_v[0]]));
+            let scalars = |arithmetic| StepScalars {
+                beta1,
+                beta2: 0.999,
+                bias2_sqrt: (1.0 - 0.999f64.powi(step as i32)).sqrt(),
+                step_size: 3e-4 / (1.0 - beta1.powi(step as i32)),
+                eps: 1e-8,
+                arithmetic,
+            };
+            adam_update(
+                &mut fused_p,
+                &mut fused_m,
+                &mut fused_v,
+                &scalars(Arithmetic::Fused),
+            );
+            adam_update(
+                &mut ops_p,
+                &mut ops_m,
+                &mut ops_v,
+                &scalars(Arithmetic::ExactSqrtOps),
+            );
+            for (what, a, b) in [
+                ("parameter", &fused_p[0].1, &ops_p[0].1),
+                ("first moment", &fused_m[0], &ops_m[0]),
+                ("second moment", &fused_v[0], &ops_v[0]),
+            ] {
+                let differ = a.ne_tensor(b).sum(Kind::Int64).int64_value(&[]);
+                assert_eq!(
+                    differ, 0,
+                    "{what} differs in {differ} of {n} places at step {step} (beta1 {beta1})"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn the_fused_pass_is_pytorchs_adam_with_an_exact_sqrt_bit_for_bit() {
+        if !fused::available() {
+            eprintln!("no AVX2/FMA: the fused pass never runs here");
+            return;
+        }
+        // beta1 = 0.9 as Adam has it, and 0.3 for lerp's other branch.
+        for beta1 in [0.9, 0.3] {
+            adam_steps_match_on_wide_values(beta1);
+        }
+
+        // A network's real parameters and gradients take the fused pass, and train
+        // to the same weights as the op sequence.
+        let make = |seed| {
+            tch::manual_seed(seed);
+            let vs = VarStore::new(Device::Cpu);
+            let net = nn::seq()
+                .add(nn::linear(vs.root() / "a", 39, 256, Default::default()))
+                .add_fn(|x| x.relu())
+                .add(nn::linear(vs.root() / "b", 256, 64, Default::default()));
+            (vs, net)
+        };
+        let ((vs_fused, net_fused), (vs_ops, net_ops)) = (make(5), make(5));
+        let (mut adam_fused, mut adam_ops) = (
+            Adam::new(&vs_fused, 1e-3),
+            Adam {
+                arithmetic: Arithmetic::ExactSqrtOps,
+                ..Adam::new(&vs_ops, 1e-3)
+            },
+        );
+        for step in 0..30 {
+            tch::manual_seed(50 + step);
+            let input = Tensor::randn([128, 39], (Kind::Float, Device::Cpu));
+            adam_fused.backward_step(&net_fused.forward(&input).square().mean(Kind::Float));
+            adam_ops.backward_step(&net_ops.forward(&input).square().mean(Kind::Float));
+            if step == 0 {
+                for (i, (name, p)) in adam_fused.params.iter().enumerate() {
+                    let (m, v) = (&adam_fused.first_moment[i], &adam_fused.second_moment[i]);
+                    assert!(fused::applies(&[p, &p.grad(), m, v]), "{name} not fused");
+                }
+            }
+        }
+        for (name, a) in vs_fused.variables() {
+            assert!(a.equal(&vs_ops.variables()[&name]), "{name} differs");
+        }
+
+        // Polyak averaging likewise, on two stores of a small network.
+        let store = |seed| {
+            tch::manual_seed(seed);
+            let vs = VarStore::new(Device::Cpu);
+            let _ = nn::linear(vs.root() / "l", 39, 256, Default::default());
+            vs
+        };
+        let online = store(7);
+        let (mut fused_t, mut ops_t) = (store(8), store(8));
+        for _ in 0..20 {
+            soft_update_with(&mut fused_t, &online, 0.005, true);
+            soft_update_with(&mut ops_t, &online, 0.005, false);
+        }
+        for (name, t) in fused_t.variables() {
+            assert!(t.equal(&ops_t.variables()[&name]), "{name}");
         }
     }
 

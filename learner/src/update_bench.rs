@@ -55,6 +55,8 @@ pub struct UpdateBenchRow {
     pub batch_size: usize,
     /// Independent networks of an update on two threads at once.
     pub parallel: bool,
+    /// Adam and Polyak averaging in one pass per parameter (`crate::fused`).
+    pub fused: bool,
     pub updates: u64,
     pub updates_per_s: f64,
 }
@@ -79,15 +81,19 @@ fn random_replay(len: usize, obs_dim: usize, codes: usize, rng: &mut ChaCha8Rng)
 
 /// Updates per second of `variant` over about `seconds` (after a second of
 /// warm-up), with the default hyperparameters and `hidden` units; `parallel`:
-/// the update's independent networks on two threads at once.
+/// the update's independent networks on two threads at once; `fused`: the
+/// optimizer's one-pass loops (switched for the whole process while it runs).
 pub fn updates_per_second(
     variant: Variant,
     parallel: bool,
+    fused: bool,
     obs_dim: usize,
     codes: usize,
     hidden: usize,
     seconds: f64,
 ) -> UpdateBenchRow {
+    let was_fused = crate::fused::enabled();
+    crate::fused::set_enabled(fused);
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     tch::manual_seed(0);
     let online = random_replay(10_000, obs_dim, codes, &mut rng);
@@ -134,10 +140,12 @@ pub fn updates_per_second(
         }
         updates += 10;
     }
+    crate::fused::set_enabled(was_fused);
     UpdateBenchRow {
         variant,
         batch_size,
         parallel,
+        fused,
         updates,
         updates_per_s: updates as f64 / start.elapsed().as_secs_f64(),
     }
@@ -151,8 +159,8 @@ mod tests {
     #[test]
     fn every_variant_updates() {
         for variant in Variant::ALL {
-            for parallel in [false, true] {
-                let row = updates_per_second(variant, parallel, 39, 64, 32, 0.05);
+            for (parallel, fused) in [(false, false), (false, true), (true, true)] {
+                let row = updates_per_second(variant, parallel, fused, 39, 64, 32, 0.05);
                 assert!(row.updates >= 10 && row.updates_per_s > 0.0, "{row:?}");
             }
         }
