@@ -172,20 +172,27 @@ train_to_budget() { # agent seed
     run cp "$dir/eval/eval.md" "$dir/eval/latest.md"
     run "$himaq" eval "$dir" --episodes "$episodes"
     run touch "$stamp"
-    evaluated+=("$dir")
     report
-  else
-    evaluated+=("$dir")
   fi
 }
 
-# The report over every run evaluated so far, so that a stopped batch has one.
+# The report over every run of the batch evaluated so far (by this call or an
+# earlier one), so that a stopped batch has one.
 report() {
+  local evaluated=() seed agent
+  for seed in $seeds; do
+    for agent in $agents; do
+      if [ "$dry_run" = 1 ] || [ -f "$out/$agent-s$seed/eval/protocol.done" ]; then
+        evaluated+=("$out/$agent-s$seed")
+      fi
+    done
+  done
   say "report over ${#evaluated[@]} run(s)"
-  run "$himaq" report "${evaluated[@]}" --out "$out/report"
+  if [ ${#evaluated[@]} -gt 0 ]; then
+    run "$himaq" report "${evaluated[@]}" --out "$out/report"
+  fi
 }
 
-evaluated=()
 for seed in $seeds; do
   for agent in $agents; do
     train_to_budget "$agent" "$seed"
