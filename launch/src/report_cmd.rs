@@ -1,7 +1,7 @@
 //! `himaq report RUN...`: the paper's table layout from evaluated runs. Runs are
 //! grouped into agents (HiMAQ = two-level codebook, MAQ = one level; + the
 //! algorithm); per agent and task the mean and seed std of the normalised
-//! DTW_s, DTW_a, WD_s, WD_a and success; an Average row per agent over its tasks
+//! DTW_s, DTW_a, WD_s, WD_a and success (both rules); an Average row per agent over its tasks
 //! with the pooled seed std sqrt(mean s_i^2), as the paper aggregates. Writes
 //! `report.md`, `report.csv`, and SVG plots: learning curves with seed bands and
 //! bars of each agent's scores.
@@ -18,12 +18,16 @@ use serde_json::Value;
 
 use crate::cli::ReportArgs;
 
-const METRICS: [(&str, &str); 5] = [
-    ("dtw_s", "DTW_s"),
-    ("dtw_a", "DTW_a"),
-    ("wd_s", "WD_s"),
-    ("wd_a", "WD_a"),
-    ("success_d4rl", "success"),
+/// (key in eval.json, CSV column, label in tables and plots): the normalised
+/// scores, then success by D4RL's rule and by MAQ's final-step rule (the paper's
+/// success column is MAQ's).
+const METRICS: [(&str, &str, &str); 6] = [
+    ("dtw_s", "DTW_s", "DTW_s"),
+    ("dtw_a", "DTW_a", "DTW_a"),
+    ("wd_s", "WD_s", "WD_s"),
+    ("wd_a", "WD_a", "WD_a"),
+    ("success_d4rl", "success", "success (D4RL)"),
+    ("success_final", "success_final", "success (final)"),
 ];
 
 struct Evaluated {
@@ -104,17 +108,21 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<ExitCode> {
             .or_default()
             .push(r);
     }
-    let mut md = String::from("# HiMAQ report\n\nNormalised human-likeness scores (higher is better; 1 = the train-split humans, 0 = uniformly random actions) and success (D4RL rule): mean ± seed std.\n\n| agent | task | seeds | DTW_s | DTW_a | WD_s | WD_a | success |\n| --- | --- | --- | --- | --- | --- | --- | --- |\n");
-    let mut csv = String::from("agent,task,seeds");
-    for (_, name) in METRICS {
-        csv += &format!(",{name},{name}_std");
+    let mut md = String::from("# HiMAQ report\n\nNormalised human-likeness scores (higher is better; 1 = the train-split humans, 0 = uniformly random actions) and success (D4RL's rule: the goal on more than 25 steps; MAQ's: at the final step): mean ± seed std.\n\n| agent | task | seeds |");
+    for (_, _, label) in METRICS {
+        md += &format!(" {label} |");
     }
-    csv += ",success_final,d4rl_score,raw_dtw_s,raw_dtw_a,raw_wd_s,raw_wd_a\n";
+    md += &format!("\n| --- | --- | --- |{}\n", " --- |".repeat(METRICS.len()));
+    let mut csv = String::from("agent,task,seeds");
+    for (_, column, _) in METRICS {
+        csv += &format!(",{column},{column}_std");
+    }
+    csv += ",d4rl_score,raw_dtw_s,raw_dtw_a,raw_wd_s,raw_wd_a\n";
     let mut per_agent: BTreeMap<String, Vec<Vec<(f64, f64)>>> = BTreeMap::new();
     for ((agent, task), members) in &groups {
         let stats: Vec<(f64, f64)> = METRICS
             .iter()
-            .map(|(key, _)| {
+            .map(|(key, _, _)| {
                 mean_std(
                     &members
                         .iter()
@@ -133,8 +141,7 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<ExitCode> {
         );
         csv += &format!("{agent},{task},{}{}", members.len(), csv_cells(&stats));
         csv += &format!(
-            ",{},{},{},{},{},{}\n",
-            extra(&|e| e["success_final"].as_f64().unwrap_or(f64::NAN)),
+            ",{},{},{},{},{}\n",
             extra(&|e| e["d4rl_score"].as_f64().unwrap_or(f64::NAN)),
             extra(&|e| e["dtw_s"]["raw"].as_f64().unwrap_or(f64::NAN)),
             extra(&|e| e["dtw_a"]["raw"].as_f64().unwrap_or(f64::NAN)),
@@ -160,7 +167,7 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<ExitCode> {
             tasks.len(),
             md_cells(&avg, true)
         );
-        csv += &format!("{agent},Average,{}{},,,,,,\n", tasks.len(), csv_cells(&avg));
+        csv += &format!("{agent},Average,{}{},,,,,\n", tasks.len(), csv_cells(&avg));
         averages.push((agent.clone(), avg));
     }
     md += "\nRaw distances, success by the final-step rule and the D4RL score per run:\n\n| run | agent | task | seed | DTW_s | DTW_a | WD_s | WD_a | success (final) | D4RL score |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n";
@@ -189,7 +196,10 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<ExitCode> {
     let bars = BarChart {
         title: "Human-likeness and success per agent (average over tasks)".into(),
         y_label: "normalised score".into(),
-        categories: METRICS.iter().map(|(_, n)| n.to_string()).collect(),
+        categories: METRICS
+            .iter()
+            .map(|(_, _, label)| label.to_string())
+            .collect(),
         series: averages,
     };
     std::fs::write(out.join("plots/scores.svg"), bars.to_svg())?;

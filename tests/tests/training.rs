@@ -196,7 +196,9 @@ fn rlpd_learns_evaluates_stops_and_resumes() {
         .arg(&report));
     assert!(output.status.success(), "{stderr}");
     assert!(
-        stdout.contains("| HiMAQ+RLPD | door | 1 |") && stdout.contains("Average"),
+        stdout.contains("| HiMAQ+RLPD | door | 1 |")
+            && stdout.contains("Average")
+            && stdout.contains("success (D4RL) | success (final) |"),
         "{stdout}"
     );
     for file in [
