@@ -20,7 +20,8 @@ use tch::{Device, Kind, Tensor};
 static ENABLED: AtomicBool = AtomicBool::new(true);
 
 /// Turns the fused loops on or off for every optimizer and Polyak average in the
-/// process (on by default; both paths give the same numbers).
+/// process (on by default; the two paths compute the same update, up to the
+/// last bit of the sqrt).
 pub fn set_enabled(enabled: bool) {
     ENABLED.store(enabled, Ordering::Relaxed);
 }
@@ -96,8 +97,8 @@ unsafe fn elements_mut(t: &mut Tensor) -> &mut [f32] {
 }
 
 /// One Adam step of one parameter in a single pass, or `false` (nothing
-/// touched) when the tensors are not all flat f32 of one size or the CPU lacks
-/// AVX2/FMA.
+/// touched) when the switch is off, the tensors are not all flat f32 of one
+/// size, or the CPU lacks AVX2/FMA.
 pub fn adam_step(
     param: &mut Tensor,
     grad: &Tensor,
@@ -126,9 +127,10 @@ pub fn adam_step(
 /// The op sequence's arithmetic, element by element:
 /// - `m.lerp_(g, w)`: fma(w, g - m, m), or fma(w - 1, g - m, g) for w >= 0.5
 ///   (ATen's lerp_vec);
-/// - `v.mul_(beta2)`, then `v.addcmul_(g * (1 - beta2), g)`: (1 * t) * g + v, the
-///   last multiply and add fused as ATen's AVX2 build has them;
-/// - `denom = v.sqrt() / bias2_sqrt + eps` (correctly rounded, as VML's sqrt);
+/// - `v.mul_(beta2)`, then `v.addcmul_(t = g * (1 - beta2), g)`: fma(t, g, v * beta2),
+///   fused as ATen's AVX2 build has it;
+/// - `denom = v.sqrt() / bias2_sqrt + eps`, the sqrt correctly rounded (MKL's
+///   is not);
 /// - `p.addcdiv_(m * -step, denom)`: p + 1 * (t / denom) (a multiply by 1 and an
 ///   add, fused or not, round once).
 #[cfg(target_arch = "x86_64")]
