@@ -12,23 +12,7 @@
 //! contiguous CPU memory on a CPU with AVX2 and FMA; everything else (CUDA, f64,
 //! strided views, older CPUs) takes the op sequence.
 
-use std::sync::atomic::{AtomicBool, Ordering};
-
 use tch::{Device, Kind, Tensor};
-
-/// Process-wide switch, for `himaq bench learner` to time both paths.
-static ENABLED: AtomicBool = AtomicBool::new(true);
-
-/// Turns the fused loops on or off for every optimizer and Polyak average in the
-/// process (on by default; the two paths compute the same update, up to the
-/// last bit of the sqrt).
-pub fn set_enabled(enabled: bool) {
-    ENABLED.store(enabled, Ordering::Relaxed);
-}
-
-pub fn enabled() -> bool {
-    ENABLED.load(Ordering::Relaxed)
-}
 
 /// Adam's per-step constants, as f32 (libtorch casts a scalar to the tensor's
 /// type before an op on f32 data).
@@ -97,8 +81,8 @@ unsafe fn elements_mut(t: &mut Tensor) -> &mut [f32] {
 }
 
 /// One Adam step of one parameter in a single pass, or `false` (nothing
-/// touched) when the switch is off, the tensors are not all flat f32 of one
-/// size, or the CPU lacks AVX2/FMA.
+/// touched) when the tensors are not all flat f32 of one size or the CPU lacks
+/// AVX2/FMA.
 pub fn adam_step(
     param: &mut Tensor,
     grad: &Tensor,
@@ -106,7 +90,7 @@ pub fn adam_step(
     second_moment: &mut Tensor,
     c: &AdamConstants,
 ) -> bool {
-    if !enabled() || !applies(&[param, grad, first_moment, second_moment]) {
+    if !applies(&[param, grad, first_moment, second_moment]) {
         return false;
     }
     // SAFETY: checked just above that all four are flat f32 of one length; they
@@ -155,7 +139,7 @@ unsafe fn adam_avx2(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], c: &
 /// target <- target * (1 - tau) + online * tau in one pass, or `false` (nothing
 /// touched) where the fused loops do not apply.
 pub fn polyak(target: &mut Tensor, online: &Tensor, tau: f64) -> bool {
-    if !enabled() || !applies(&[target, online]) {
+    if !applies(&[target, online]) {
         return false;
     }
     // SAFETY: both flat f32 of one length, distinct stores' variables.

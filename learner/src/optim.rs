@@ -48,6 +48,16 @@ impl Adam {
         }
     }
 
+    /// The fused pass where it applies (the default), or always PyTorch's op
+    /// sequence on libtorch (`himaq bench learner` times both).
+    pub fn set_fused(&mut self, fused: bool) {
+        self.arithmetic = if fused {
+            Arithmetic::Fused
+        } else {
+            Arithmetic::LibtorchOps
+        };
+    }
+
     pub fn zero_grad(&mut self) {
         for (_, p) in &mut self.params {
             p.zero_grad();
@@ -191,10 +201,12 @@ struct StepScalars {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Arithmetic {
     /// One pass per parameter (`crate::fused`, its sqrt correctly rounded) where it
-    /// applies and is enabled; else PyTorch's op sequence on libtorch, whose f32
-    /// sqrt on the CPU is MKL's (one unit in the last place off the correctly
-    /// rounded one for about one value in six; the rest is the same arithmetic).
+    /// applies, else [`Arithmetic::LibtorchOps`].
     Fused,
+    /// PyTorch's op sequence on libtorch, whose f32 sqrt on the CPU is MKL's: one
+    /// unit in the last place off the correctly rounded one for about one value
+    /// in six; the rest is the fused pass's arithmetic.
+    LibtorchOps,
     /// The op sequence with a correctly rounded sqrt: what the fused pass is
     /// tested against, bit for bit.
     #[cfg(test)]
@@ -285,12 +297,9 @@ fn half_by_size(params: &[(String, Tensor)]) -> usize {
 }
 
 /// Polyak averaging: target <- (1 - tau) target + tau online, for variables with
-/// the same names in both stores.
-pub fn soft_update(target: &mut VarStore, online: &VarStore, tau: f64) {
-    soft_update_with(target, online, tau, true);
-}
-
-fn soft_update_with(target: &mut VarStore, online: &VarStore, tau: f64, fused: bool) {
+/// the same names in both stores; in one pass per variable (`crate::fused`) when
+/// `fused` and it applies, else with libtorch's ops (the same rounding).
+pub fn soft_update(target: &mut VarStore, online: &VarStore, tau: f64, fused: bool) {
     let online = online.variables();
     tch::no_grad(|| {
         for (name, mut t) in target.variables() {
@@ -502,8 +511,8 @@ mod tests {
         let online = store(7);
         let (mut fused_t, mut ops_t) = (store(8), store(8));
         for _ in 0..20 {
-            soft_update_with(&mut fused_t, &online, 0.005, true);
-            soft_update_with(&mut ops_t, &online, 0.005, false);
+            soft_update(&mut fused_t, &online, 0.005, true);
+            soft_update(&mut ops_t, &online, 0.005, false);
         }
         for (name, t) in fused_t.variables() {
             assert!(t.equal(&ops_t.variables()[&name]), "{name}");

@@ -82,7 +82,7 @@ fn random_replay(len: usize, obs_dim: usize, codes: usize, rng: &mut ChaCha8Rng)
 /// Updates per second of `variant` over about `seconds` (after a second of
 /// warm-up), with the default hyperparameters and `hidden` units; `parallel`:
 /// the update's independent networks on two threads at once; `fused`: the
-/// optimizer's one-pass loops (switched for the whole process while it runs).
+/// optimizer's one-pass loops instead of libtorch's op sequence.
 pub fn updates_per_second(
     variant: Variant,
     parallel: bool,
@@ -92,8 +92,6 @@ pub fn updates_per_second(
     hidden: usize,
     seconds: f64,
 ) -> UpdateBenchRow {
-    let was_fused = crate::fused::enabled();
-    crate::fused::set_enabled(fused);
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     tch::manual_seed(0);
     let online = random_replay(10_000, obs_dim, codes, &mut rng);
@@ -111,14 +109,19 @@ pub fn updates_per_second(
         Variant::Iql => {
             let cfg = IqlConfig::default();
             (
-                Box::new(Iql::new(&cfg, 0.99, policy, Device::Cpu).with_parallel(parallel)),
+                Box::new(
+                    Iql::new(&cfg, 0.99, policy, Device::Cpu)
+                        .with_parallel(parallel)
+                        .with_fused(fused),
+                ),
                 cfg.batch_size,
             )
         }
         _ => (
             Box::new(
                 DiscreteSac::new(&sac, human_fraction, 0.99, policy, Device::Cpu)
-                    .with_parallel(parallel),
+                    .with_parallel(parallel)
+                    .with_fused(fused),
             ),
             sac.batch_size,
         ),
@@ -140,7 +143,6 @@ pub fn updates_per_second(
         }
         updates += 10;
     }
-    crate::fused::set_enabled(was_fused);
     UpdateBenchRow {
         variant,
         batch_size,

@@ -49,6 +49,8 @@ pub struct DiscreteSac {
     updates: u64,
     /// Independent networks on two threads at once (same results).
     parallel: bool,
+    /// Adam and Polyak averaging in one pass per parameter (`crate::fused`).
+    fused: bool,
 }
 
 impl DiscreteSac {
@@ -98,12 +100,27 @@ impl DiscreteSac {
             log_temperature,
             updates: 0,
             parallel: true,
+            fused: true,
         }
     }
 
     /// Whether independent networks of an update run on two threads at once.
     pub fn with_parallel(mut self, parallel: bool) -> Self {
         self.parallel = parallel;
+        self
+    }
+
+    /// Whether the optimizers and Polyak averaging use the fused pass (the
+    /// default) or libtorch's op sequence.
+    pub fn with_fused(mut self, fused: bool) -> Self {
+        self.fused = fused;
+        for opt in [
+            &mut self.actor_opt,
+            &mut self.critic_opt,
+            &mut self.temperature_opt,
+        ] {
+            opt.set_fused(fused);
+        }
         self
     }
 
@@ -250,14 +267,14 @@ impl Algorithm for DiscreteSac {
         // critics' at once: neither reads what the other writes.
         self.updates += 1;
         let polyak_due = self.updates.is_multiple_of(self.cfg.target_update_every);
-        let (actor_opt, tau) = (&mut self.actor_opt, self.cfg.tau);
+        let (actor_opt, tau, fused) = (&mut self.actor_opt, self.cfg.tau, self.fused);
         let (online, targets) = (&self.critics.vs, &mut self.target_critics.vs);
         join(
             parallel,
             || actor_opt.backward_step(&actor_loss),
             move || {
                 if polyak_due {
-                    soft_update(targets, online, tau);
+                    soft_update(targets, online, tau, fused);
                 }
             },
         );

@@ -66,6 +66,8 @@ pub struct Iql {
     updates: u64,
     /// The policy step on a second thread (same results).
     parallel: bool,
+    /// Adam and Polyak averaging in one pass per parameter (`crate::fused`).
+    fused: bool,
 }
 
 impl Iql {
@@ -94,7 +96,22 @@ impl Iql {
             value,
             updates: 0,
             parallel: true,
+            fused: true,
         }
+    }
+
+    /// Whether the optimizers and Polyak averaging use the fused pass (the
+    /// default) or libtorch's op sequence.
+    pub fn with_fused(mut self, fused: bool) -> Self {
+        self.fused = fused;
+        for opt in [
+            &mut self.policy_opt,
+            &mut self.critic_opt,
+            &mut self.value_opt,
+        ] {
+            opt.set_fused(fused);
+        }
+        self
     }
 
     /// Whether the policy step runs on a second thread beside the value and critic
@@ -184,7 +201,12 @@ impl Iql {
                 .backward_step_clip(&critic_loss, self.cfg.gradient_clip);
 
             // 4. Target critics.
-            soft_update(&mut self.target_critics.vs, &self.critics.vs, self.cfg.tau);
+            soft_update(
+                &mut self.target_critics.vs,
+                &self.critics.vs,
+                self.cfg.tau,
+                self.fused,
+            );
             (value_loss, critic_loss, q)
         };
         let ((value_loss, critic_loss, q), policy_loss) =
