@@ -467,7 +467,10 @@ mod tests {
         }
 
         // A network's real parameters and gradients take the fused pass, and train
-        // to the same weights as the op sequence.
+        // to the same weights as the op sequence. Both optimizers get the fused
+        // network's gradients: MKL's sgemm may round differently for two copies of
+        // the same network at other addresses (its results depend on alignment on
+        // some CPUs), which is not what this test is about.
         let make = |seed| {
             tch::manual_seed(seed);
             let vs = VarStore::new(Device::Cpu);
@@ -477,7 +480,7 @@ mod tests {
                 .add(nn::linear(vs.root() / "b", 256, 64, Default::default()));
             (vs, net)
         };
-        let ((vs_fused, net_fused), (vs_ops, net_ops)) = (make(5), make(5));
+        let ((vs_fused, net_fused), (vs_ops, _)) = (make(5), make(5));
         let (mut adam_fused, mut adam_ops) = (
             Adam::new(&vs_fused, 1e-3),
             Adam {
@@ -489,7 +492,14 @@ mod tests {
             tch::manual_seed(50 + step);
             let input = Tensor::randn([128, 39], (Kind::Float, Device::Cpu));
             adam_fused.backward_step(&net_fused.forward(&input).square().mean(Kind::Float));
-            adam_ops.backward_step(&net_ops.forward(&input).square().mean(Kind::Float));
+            // d/dp sum(p * g) = g exactly: the ops network's gradients are the fused one's.
+            let same_gradients = adam_fused
+                .params
+                .iter()
+                .zip(&adam_ops.params)
+                .map(|((_, fused_p), (_, ops_p))| (ops_p * fused_p.grad()).sum(Kind::Float))
+                .fold(Tensor::zeros([], (Kind::Float, Device::Cpu)), |sum, term| sum + term);
+            adam_ops.backward_step(&same_gradients);
             if step == 0 {
                 for (i, (name, p)) in adam_fused.params.iter().enumerate() {
                     let (m, v) = (&adam_fused.first_moment[i], &adam_fused.second_moment[i]);
