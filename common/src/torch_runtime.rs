@@ -47,6 +47,65 @@ pub fn keep_freed_memory() {
     }
 }
 
+/// With `on`, treats subnormal floats as zero on this thread and on every
+/// thread it starts from now on (a new thread inherits the floating-point environment: POSIX),
+/// which covers libtorch's OpenMP team and the learner's second thread when
+/// called first thing in `main`. x86-64: MXCSR's flush-to-zero and
+/// denormals-are-zero bits, what `torch.set_flush_denormal(True)` sets;
+/// aarch64: FPCR's FZ bit. Off: IEEE gradual underflow again. Returns whether
+/// this CPU has the mode.
+pub fn set_flush_denormals(on: bool) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        const FLUSH_TO_ZERO: u32 = 1 << 15;
+        const DENORMALS_ARE_ZERO: u32 = 1 << 6;
+        let mut csr: u32 = 0;
+        // SAFETY: stmxcsr/ldmxcsr read and write this thread's SSE control
+        // register through a valid u32; setting the two mode bits masks no
+        // exception and touches no memory but `csr`.
+        unsafe {
+            std::arch::asm!("stmxcsr [{}]", in(reg) &mut csr, options(nostack, preserves_flags));
+            if on {
+                csr |= FLUSH_TO_ZERO | DENORMALS_ARE_ZERO;
+            } else {
+                csr &= !(FLUSH_TO_ZERO | DENORMALS_ARE_ZERO);
+            }
+            std::arch::asm!("ldmxcsr [{}]", in(reg) &csr, options(nostack, preserves_flags));
+        }
+        true
+    }
+    #[cfg(target_arch = "aarch64")]
+    {
+        const FLUSH_TO_ZERO: u64 = 1 << 24;
+        // SAFETY: reads and writes this thread's FPCR; FZ only changes how
+        // subnormal results and operands are treated.
+        unsafe {
+            let mut fpcr: u64;
+            std::arch::asm!("mrs {}, fpcr", out(reg) fpcr, options(nomem, nostack, preserves_flags));
+            if on {
+                fpcr |= FLUSH_TO_ZERO;
+            } else {
+                fpcr &= !FLUSH_TO_ZERO;
+            }
+            std::arch::asm!("msr fpcr, {}", in(reg) fpcr, options(nomem, nostack, preserves_flags));
+        }
+        true
+    }
+    #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
+    {
+        let _ = on;
+        false
+    }
+}
+
+/// Applies `run.flush_denormals`: call first thing in `main`, before any thread
+/// that computes is started. Logs what it did.
+pub fn apply_flush_denormals(enabled: bool) {
+    if enabled && !set_flush_denormals(true) {
+        tracing::warn!("run.flush_denormals: this CPU has no flush-to-zero mode; subnormals kept");
+    }
+}
+
 /// What a tiny training step reported: used by `himaq doctor`.
 #[derive(Debug, Clone)]
 pub struct SmokeReport {
@@ -96,6 +155,48 @@ mod tests {
     fn smoke_step_lowers_the_loss() {
         let report = smoke_test().unwrap();
         assert!(report.loss_after < report.loss_before);
+    }
+
+    /// The smallest normal f32 halved: subnormal, unless flushed to zero.
+    fn halved_smallest_normal() -> f32 {
+        std::hint::black_box(f32::MIN_POSITIVE) * std::hint::black_box(0.5f32)
+    }
+
+    #[test]
+    fn flushing_reaches_threads_started_afterwards_and_libtorch() {
+        // This test's own thread: no other test sees the mode.
+        let started_before = std::thread::spawn(|| {
+            std::thread::park();
+            halved_smallest_normal()
+        });
+        assert!(
+            halved_smallest_normal() > 0.0,
+            "gradual underflow by default"
+        );
+        if !set_flush_denormals(true) {
+            return;
+        }
+        // Every check compares bits: with the mode on, this thread's float
+        // comparisons read a subnormal operand as zero too.
+        assert_eq!(halved_smallest_normal().to_bits(), 0);
+        let subnormal = f32::from_bits(1); // operand: treated as zero
+        assert_eq!((std::hint::black_box(subnormal) * 2.0).to_bits(), 0);
+        let started_after = std::thread::spawn(halved_smallest_normal);
+        assert_eq!(started_after.join().unwrap().to_bits(), 0);
+        started_before.thread().unpark();
+        let before = started_before.join().unwrap();
+        assert_ne!(before.to_bits(), 0, "threads started before keep theirs");
+        // A libtorch op split over this thread and its intra-op team (2 x its
+        // grain of 32,768 elements); the results' bits read as integers.
+        let t = Tensor::full(
+            [1 << 16],
+            f64::from(f32::MIN_POSITIVE),
+            (Kind::Float, Device::Cpu),
+        );
+        let halved_bits = (t * 0.5).view_dtype(Kind::Int).max().int64_value(&[]);
+        assert_eq!(halved_bits, 0);
+        set_flush_denormals(false);
+        assert!(halved_smallest_normal() > 0.0, "gradual underflow again");
     }
 
     #[test]

@@ -26,11 +26,12 @@ pub fn run(command: &BenchCommand) -> anyhow::Result<ExitCode> {
 }
 
 fn learner(args: &BenchLearnerArgs) -> anyhow::Result<ExitCode> {
-    use himaq_learner::update_bench::{updates_per_second, Variant};
+    use himaq_learner::update_bench::{adam_steps_with_subnormals, updates_per_second, Variant};
     anyhow::ensure!(args.threads >= 1, "--threads must be at least 1");
     tch::set_num_threads(args.threads as i32);
     // As the learner process runs.
     himaq_common::torch_runtime::keep_freed_memory();
+    himaq_common::torch_runtime::set_flush_denormals(true);
     let (task, hidden) = (Task::Door, 256);
     let codes = 64;
     if !args.json {
@@ -76,8 +77,35 @@ fn learner(args: &BenchLearnerArgs) -> anyhow::Result<ExitCode> {
             rows.push(row);
         }
     }
+    // Why the learner flushes subnormals to zero (`run.flush_denormals`): Adam on
+    // IQL's parameter count with a share of tiny gradients, kept vs flushed.
+    let params = 350_000;
+    if !args.json {
+        println!("Adam steps per second, {params} parameters, a share of gradients at 1e-20 (subnormal squares):");
+    }
+    let mut subnormal_rows = Vec::new();
+    for share in [0.0, 0.05, 0.3] {
+        let kept = adam_steps_with_subnormals(params, share, false, args.seconds);
+        let flushed = adam_steps_with_subnormals(params, share, true, args.seconds);
+        if !args.json {
+            println!(
+                "  {:>3.0}% tiny: subnormals kept {:>7.1} steps/s, flushed to zero {:>7.1} steps/s   x{:.2}",
+                100.0 * share,
+                kept.steps_per_s,
+                flushed.steps_per_s,
+                flushed.steps_per_s / kept.steps_per_s
+            );
+        }
+        subnormal_rows.extend([kept, flushed]);
+    }
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&rows)?);
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({
+                "updates": rows,
+                "adam_with_subnormals": subnormal_rows,
+            }))?
+        );
     }
     Ok(ExitCode::SUCCESS)
 }

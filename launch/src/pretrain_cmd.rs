@@ -26,6 +26,7 @@ pub fn pretrain_into(cfg: &PretrainConfig) -> anyhow::Result<PathBuf> {
     let task = cfg.run.task;
     let device = torch_runtime::select_device(cfg.run.device)?;
     torch_runtime::set_threads(cfg.run.torch_threads);
+    torch_runtime::apply_flush_denormals(cfg.run.flush_denormals);
     let source = demos::locate(task, cfg.data.demos.as_deref())?;
     let loaded = demos::load(&source, task)?;
     let name = run_dir::default_name(task.name(), "pretrain", cfg.codebook.levels, cfg.run.seed);

@@ -34,6 +34,8 @@ fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     let cfg: TrainConfig = config::resolve(Some(&args.run_dir.join("config.toml")), &[])?;
     logging::init(&cfg.log);
+    // Before any thread that computes starts, so that they all inherit it.
+    himaq_common::torch_runtime::apply_flush_denormals(cfg.run.flush_denormals);
     // libtorch's default (one thread per core) oversubscribes the cores the actors
     // use: measured 292 vs 479 updates/s with 2 actors on 2 cores. Unless
     // configured, the learner takes the cores the actors leave, at least one.

@@ -498,7 +498,10 @@ mod tests {
                 .iter()
                 .zip(&adam_ops.params)
                 .map(|((_, fused_p), (_, ops_p))| (ops_p * fused_p.grad()).sum(Kind::Float))
-                .fold(Tensor::zeros([], (Kind::Float, Device::Cpu)), |sum, term| sum + term);
+                .fold(
+                    Tensor::zeros([], (Kind::Float, Device::Cpu)),
+                    |sum, term| sum + term,
+                );
             adam_ops.backward_step(&same_gradients);
             if step == 0 {
                 for (i, (name, p)) in adam_fused.params.iter().enumerate() {

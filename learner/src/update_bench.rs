@@ -153,9 +153,73 @@ pub fn updates_per_second(
     }
 }
 
+/// One row of the subnormal bench: Adam steps per second over one parameter
+/// vector, some of whose gradients are tiny.
+#[derive(Debug, Clone, Serialize)]
+pub struct SubnormalBenchRow {
+    pub params: i64,
+    /// Share of gradients at 1e-20, whose squares (1e-40) and so second moments
+    /// are subnormal: what a nearly dead unit's weights give.
+    pub tiny_gradient_share: f64,
+    pub flushed: bool,
+    pub steps_per_s: f64,
+}
+
+/// Adam steps per second (this crate's Adam, fused where it applies) over
+/// `params` parameters with `tiny_gradient_share` of gradients at 1e-20, for
+/// about `seconds`, with subnormals kept or flushed to zero on this thread (the
+/// mode is restored to IEEE gradual underflow afterwards).
+pub fn adam_steps_with_subnormals(
+    params: i64,
+    tiny_gradient_share: f64,
+    flush: bool,
+    seconds: f64,
+) -> SubnormalBenchRow {
+    use tch::{nn::VarStore, Kind, Tensor};
+    tch::manual_seed(0);
+    let vs = VarStore::new(Device::Cpu);
+    let w = vs.root().randn_standard("w", &[params]);
+    let pick = Tensor::rand([params], (Kind::Float, Device::Cpu));
+    let gradient = Tensor::full([params], 1e-3, (Kind::Float, Device::Cpu)).where_self(
+        &pick.ge(tiny_gradient_share),
+        &Tensor::full([params], 1e-20, (Kind::Float, Device::Cpu)),
+    );
+    let mut adam = crate::optim::Adam::new(&vs, 3e-4);
+    adam.zero_grad();
+    (&w * &gradient).sum(Kind::Float).backward(); // d/dw = gradient, kept for every step
+    himaq_common::torch_runtime::set_flush_denormals(flush);
+    // Warm-up long enough for the tiny gradients' second moments to be subnormal
+    // (the first step already makes them 1e-43).
+    for _ in 0..20 {
+        adam.step();
+    }
+    let start = Instant::now();
+    let mut steps = 0u64;
+    while start.elapsed().as_secs_f64() < seconds {
+        adam.step();
+        steps += 1;
+    }
+    let steps_per_s = steps as f64 / start.elapsed().as_secs_f64();
+    himaq_common::torch_runtime::set_flush_denormals(false);
+    SubnormalBenchRow {
+        params,
+        tiny_gradient_share,
+        flushed: flush,
+        steps_per_s,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_subnormal_bench_steps() {
+        for flush in [false, true] {
+            let row = adam_steps_with_subnormals(10_000, 0.05, flush, 0.05);
+            assert!(row.steps_per_s > 0.0, "{row:?}");
+        }
+    }
 
     /// Every variant the bench lists runs its update on the real shapes.
     #[test]

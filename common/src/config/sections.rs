@@ -28,6 +28,12 @@ pub struct RunSection {
     /// critics) on two threads at once: the same numbers, sooner when a core has
     /// time to spare.
     pub parallel_update: bool,
+    /// The learner and codebook pretraining treat subnormal floats (below
+    /// 1.2e-38) as zero, as `torch.set_flush_denormal(True)` does. Adam's second
+    /// moments of dead units decay into them, and on Intel CPUs every operation
+    /// on one takes a microcode assist: 5% subnormals made an Adam pass 11x
+    /// slower there. Off: IEEE gradual underflow, libtorch's default.
+    pub flush_denormals: bool,
 }
 
 impl Default for RunSection {
@@ -39,6 +45,7 @@ impl Default for RunSection {
             device: DeviceChoice::Cpu,
             torch_threads: 0,
             parallel_update: true,
+            flush_denormals: true,
         }
     }
 }
