@@ -283,8 +283,16 @@ fn iql_learns_offline_first_and_sac_needs_no_demos() {
     .env("HOME", tmp.path());
     let (output, _, stderr) = run(&mut cmd);
     assert!(output.status.success(), "{stderr}");
-    let last = metrics(&sac).pop().unwrap();
-    assert!(last["critic_loss"].as_f64().unwrap().is_finite(), "{last}");
+    // The losses are means over a log interval: the closing record has none when
+    // the budget was reached right after a log line (seen on a loaded machine).
+    let lines = metrics(&sac);
+    let losses: Vec<f64> = lines
+        .iter()
+        .filter_map(|r| r["critic_loss"].as_f64())
+        .collect();
+    assert!(!losses.is_empty(), "no update logged: {lines:?}");
+    assert!(losses.iter().all(|l| l.is_finite()), "{losses:?}");
+    let last = lines.last().unwrap();
     assert_eq!(last["human_replay"], 0);
     assert!(last["human_agreement"].is_null());
 }
