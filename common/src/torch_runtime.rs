@@ -48,9 +48,9 @@ pub fn keep_freed_memory() {
 }
 
 /// With `on`, treats subnormal floats as zero on this thread and on every
-/// thread it starts from now on (a new thread inherits the floating-point environment: POSIX),
-/// which covers libtorch's OpenMP team and the learner's second thread when
-/// called first thing in `main`. x86-64: MXCSR's flush-to-zero and
+/// thread it starts from now on (a new thread inherits the floating-point
+/// environment: POSIX), which covers libtorch's OpenMP team and the learner's
+/// second thread when called first thing in `main`. x86-64: MXCSR's flush-to-zero and
 /// denormals-are-zero bits, what `torch.set_flush_denormal(True)` sets;
 /// aarch64: FPCR's FZ bit. Off: IEEE gradual underflow again. Returns whether
 /// this CPU has the mode.
@@ -99,7 +99,7 @@ pub fn set_flush_denormals(on: bool) -> bool {
 }
 
 /// Applies `run.flush_denormals`: call first thing in `main`, before any thread
-/// that computes is started. Logs what it did.
+/// that computes is started. Warns where the CPU has no such mode.
 pub fn apply_flush_denormals(enabled: bool) {
     if enabled && !set_flush_denormals(true) {
         tracing::warn!("run.flush_denormals: this CPU has no flush-to-zero mode; subnormals kept");

@@ -468,9 +468,9 @@ mod tests {
 
         // A network's real parameters and gradients take the fused pass, and train
         // to the same weights as the op sequence. Both optimizers get the fused
-        // network's gradients: MKL's sgemm may round differently for two copies of
-        // the same network at other addresses (its results depend on alignment on
-        // some CPUs), which is not what this test is about.
+        // network's gradients: MKL's sgemm may round two copies of one network
+        // differently on some CPUs (it did in CI; MKL's results can depend on
+        // alignment and on how it splits the work), which is not this test's matter.
         let make = |seed| {
             tch::manual_seed(seed);
             let vs = VarStore::new(Device::Cpu);
