@@ -143,6 +143,7 @@ mod tests {
 
     #[test]
     fn macro_semantics_summed_rewards_and_the_state_h_steps_later() {
+        let _guard = crate::torch_rng_lock();
         let model = codebook();
         let demos = [demo(10, true), demo(3, true), demo(7, true)];
         let replay = relabel(&model, &demos, &[0, 1, 2]).unwrap();
@@ -166,6 +167,7 @@ mod tests {
 
     #[test]
     fn errors_name_the_demo() {
+        let _guard = crate::torch_rng_lock();
         let model = codebook();
         let err = relabel(&model, &[demo(10, true), demo(10, false)], &[0, 1]).unwrap_err();
         assert!(err.to_string().contains("demo 1 has no rewards"), "{err}");

@@ -17,3 +17,12 @@ pub mod pretrain;
 pub mod replay;
 pub mod runtime;
 pub mod update_bench;
+
+/// libtorch's random generator is global to the process: the tests that seed it
+/// or draw from it (every network's initialisation does) take this lock, so that
+/// a test comparing two seeded runs sees no other test's draws in between.
+#[cfg(test)]
+pub(crate) fn torch_rng_lock() -> std::sync::MutexGuard<'static, ()> {
+    static TORCH_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner())
+}

@@ -339,6 +339,7 @@ mod tests {
 
     #[test]
     fn saved_moments_continue_bit_identically() {
+        let _guard = crate::torch_rng_lock();
         let make = || {
             tch::manual_seed(0);
             let vs = VarStore::new(Device::Cpu);
@@ -457,6 +458,7 @@ mod tests {
 
     #[test]
     fn the_fused_pass_is_pytorchs_adam_with_an_exact_sqrt_bit_for_bit() {
+        let _guard = crate::torch_rng_lock();
         if !fused::available() {
             eprintln!("no AVX2/FMA: the fused pass never runs here");
             return;

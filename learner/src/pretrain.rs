@@ -409,6 +409,7 @@ mod tests {
 
     #[test]
     fn a_saved_codebook_loads_back_and_decodes_the_same() {
+        let _guard = crate::torch_rng_lock();
         for levels in [1, 2] {
             let cfg = small_config(levels);
             let trained = pretrain(&cfg, &synthetic_demos(5, 30), Device::Cpu, |_| {}).unwrap();
@@ -429,6 +430,7 @@ mod tests {
 
     #[test]
     fn bad_inputs_are_refused() {
+        let _guard = crate::torch_rng_lock();
         let cfg = small_config(2);
         assert!(matches!(
             pretrain(&cfg, &synthetic_demos(1, 30), Device::Cpu, |_| {}),
@@ -444,6 +446,7 @@ mod tests {
 
     #[test]
     fn corrupt_checkpoints_are_clear_errors() {
+        let _guard = crate::torch_rng_lock();
         let cfg = small_config(2);
         let trained = pretrain(&cfg, &synthetic_demos(4, 20), Device::Cpu, |_| {}).unwrap();
         let dir = tempfile::tempdir().unwrap();

@@ -242,6 +242,7 @@ mod tests {
 
     #[test]
     fn ring_overwrites_oldest_and_round_trips_through_a_checkpoint() {
+        let _guard = crate::torch_rng_lock();
         let mut replay = Replay::new(3, 2);
         for v in 0..5 {
             row(&mut replay, v as f32);

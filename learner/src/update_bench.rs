@@ -215,6 +215,7 @@ mod tests {
 
     #[test]
     fn the_subnormal_bench_steps() {
+        let _guard = crate::torch_rng_lock();
         for flush in [false, true] {
             let row = adam_steps_with_subnormals(10_000, 0.05, flush, 0.05);
             assert!(row.steps_per_s > 0.0, "{row:?}");
@@ -224,6 +225,7 @@ mod tests {
     /// Every variant the bench lists runs its update on the real shapes.
     #[test]
     fn every_variant_updates() {
+        let _guard = crate::torch_rng_lock();
         for variant in Variant::ALL {
             for (parallel, fused) in [(false, false), (false, true), (true, true)] {
                 let row = updates_per_second(variant, parallel, fused, 39, 64, 32, 0.05);

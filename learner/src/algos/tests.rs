@@ -288,8 +288,6 @@ fn parallel_updates_equal_serial_ones_bit_for_bit() {
 }
 
 /// libtorch's generator is global: tests that seed it run one at a time.
-static TORCH_SEED: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
 fn serial() -> std::sync::MutexGuard<'static, ()> {
-    TORCH_SEED.lock().unwrap_or_else(|e| e.into_inner())
+    crate::torch_rng_lock()
 }
