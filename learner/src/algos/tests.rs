@@ -93,7 +93,7 @@ fn sac_config() -> DiscreteSacConfig {
 
 #[test]
 fn discrete_sac_learns_the_bootstrapped_path() {
-    let _guard = serial();
+    let _guard = crate::torch_rng_lock();
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let online = random_data(512, &mut rng);
     let empty = Replay::new(1, 2);
@@ -113,7 +113,7 @@ fn discrete_sac_learns_the_bootstrapped_path() {
 
 #[test]
 fn rlpd_batches_are_half_human() {
-    let _guard = serial();
+    let _guard = crate::torch_rng_lock();
     let mut rng = ChaCha8Rng::seed_from_u64(2);
     // Online data is uninformative (all code 3, reward 0); the human half shows
     // the good path, and RLPD must learn from it.
@@ -159,7 +159,7 @@ fn rlpd_batches_are_half_human() {
 
 #[test]
 fn reference_rlpd_options_run() {
-    let _guard = serial();
+    let _guard = crate::torch_rng_lock();
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let online = random_data(256, &mut rng);
     let cfg = DiscreteSacConfig {
@@ -176,7 +176,7 @@ fn reference_rlpd_options_run() {
 
 #[test]
 fn iql_extracts_the_best_data_code() {
-    let _guard = serial();
+    let _guard = crate::torch_rng_lock();
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     let human = random_data(512, &mut rng);
     let empty = Replay::new(1, 2);
@@ -197,7 +197,7 @@ fn iql_extracts_the_best_data_code() {
 
 #[test]
 fn state_round_trips_and_training_continues_identically() {
-    let _guard = serial();
+    let _guard = crate::torch_rng_lock();
     let run = |stop_at: Option<usize>| -> Vec<f32> {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let online = random_data(256, &mut rng);
@@ -242,7 +242,7 @@ fn state_round_trips_and_training_continues_identically() {
 /// IQL.
 #[test]
 fn parallel_updates_equal_serial_ones_bit_for_bit() {
-    let _guard = serial();
+    let _guard = crate::torch_rng_lock();
     let ensemble = DiscreteSacConfig {
         critics: 5,
         target_subset: 2,
@@ -285,9 +285,4 @@ fn parallel_updates_equal_serial_ones_bit_for_bit() {
             "IQL's {name} differs between serial and parallel updates"
         );
     }
-}
-
-/// libtorch's generator is global: tests that seed it run one at a time.
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    crate::torch_rng_lock()
 }
