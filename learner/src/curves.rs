@@ -65,7 +65,7 @@ pub fn write(run_dir: &Path) -> std::io::Result<()> {
                 title: "Losses".into(),
                 x_label: "macro decisions".into(),
                 y_label: "loss (log10)".into(),
-                series: ["critic_loss", "value_loss", "policy_loss"]
+                series: ["critic_loss", "value_loss", "policy_loss", "prior_kl"]
                     .into_iter()
                     .map(|k| named(k, k))
                     .filter(|s| !s.points.is_empty())

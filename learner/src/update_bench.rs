@@ -107,7 +107,12 @@ pub fn updates_per_second(
     };
     let (mut algo, batch_size): (Box<dyn Algorithm>, usize) = match variant {
         Variant::Iql => {
-            let cfg = IqlConfig::default();
+            // The prior's one-off fit (at the first update, in the warm-up) is
+            // not what this times: one pass is enough to give the KL term.
+            let cfg = IqlConfig {
+                prior_epochs: 1,
+                ..IqlConfig::default()
+            };
             (
                 Box::new(
                     Iql::new(&cfg, 0.99, policy, Device::Cpu)

@@ -240,17 +240,24 @@ fn iql_learns_offline_first_and_sac_needs_no_demos() {
             "log.interval_s=1",
             "train.hidden_dim=64",
             "iql.offline_updates=400",
+            "iql.prior_epochs=2",
             "train.eval_episodes=0",
         ],
         Some(&iql),
     );
     assert!(log.contains("offline updates 400/400"), "{log}");
+    assert!(log.contains("behaviour prior fitted on"), "{log}");
     let lines = metrics(&iql);
     let offline: Vec<&Value> = lines.iter().filter(|r| r["phase"] == "offline").collect();
     assert!(!offline.is_empty());
     assert!(offline
         .iter()
         .all(|r| r["value_loss"].as_f64().unwrap().is_finite()));
+    let kl: Vec<f64> = offline
+        .iter()
+        .filter_map(|r| r["prior_kl"].as_f64())
+        .collect();
+    assert!(!kl.is_empty() && kl.iter().all(|k| k.is_finite() && *k >= 0.0), "{kl:?}");
     let last = lines.last().unwrap();
     assert!(last["macro_decisions"].as_u64().unwrap() >= 600);
     assert!(last["updates"].as_u64().unwrap() >= 400 + 300, "{last}");

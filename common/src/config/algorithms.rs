@@ -133,6 +133,18 @@ pub struct IqlConfig {
     pub offline_updates: u64,
     /// Gradient steps per macro decision during fine-tuning.
     pub updates_per_decision: f64,
+    /// LayerNorm after each hidden layer of the critics and the value network
+    /// (as reference RLPD's critics; not in MAQ).
+    pub critic_layer_norm: bool,
+    /// Weight of KL(prior || policy) in the policy loss, the prior being a
+    /// classifier of the human windows' codes fitted before the first update
+    /// (MAQ's `bm_loss_coefficient`: 0.5; 0 leaves the prior out).
+    pub prior_kl_coefficient: f64,
+    /// The prior's fit (MAQ's `prior_train.py`): passes over the human windows,
+    /// batch size and Adam's learning rate, divided by 1 + (epoch / 5).
+    pub prior_epochs: usize,
+    pub prior_batch_size: usize,
+    pub prior_learning_rate: f64,
 }
 
 impl Default for IqlConfig {
@@ -147,6 +159,11 @@ impl Default for IqlConfig {
             tau: 0.005,
             offline_updates: 1_000_000,
             updates_per_decision: 1.0,
+            critic_layer_norm: false,
+            prior_kl_coefficient: 0.5,
+            prior_epochs: 100,
+            prior_batch_size: 32,
+            prior_learning_rate: 1e-3,
         }
     }
 }
@@ -171,6 +188,15 @@ impl IqlConfig {
             self.updates_per_decision,
             0.0,
             100.0,
-        )
+        )?;
+        in_range(
+            "iql.prior_kl_coefficient",
+            self.prior_kl_coefficient,
+            0.0,
+            1e6,
+        )?;
+        in_range("iql.prior_epochs", self.prior_epochs, 1, 100_000)?;
+        in_range("iql.prior_batch_size", self.prior_batch_size, 1, 1 << 16)?;
+        positive("iql.prior_learning_rate", self.prior_learning_rate)
     }
 }

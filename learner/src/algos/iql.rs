@@ -6,11 +6,17 @@
 //! 1. value:  expectile regression of V(s) onto min_k Q'_k(s, a) (expectile 0.7);
 //! 2. critics: Q_k(s, a) onto r + gamma (1 - d) V(s');
 //! 3. policy: advantage-weighted likelihood of the data's code,
-//!    weights exp(temperature * (Q'(s, a) - V(s))) clamped at `max_weight`;
+//!    weights exp(temperature * (Q'(s, a) - V(s))) clamped at `max_weight`,
+//!    plus `prior_kl_coefficient * KL(prior || policy)` towards MAQ's behaviour
+//!    prior (fitted on the human windows before the first update, see
+//!    [`super::behaviour_prior`]);
 //! 4. Polyak-average the target critics.
 //!
 //! Every network's gradient norm is clipped at `gradient_clip`. The critics read
-//! the code one-hot next to the state, as MAQ's do.
+//! the code one-hot next to the state, as MAQ's do; `critic_layer_norm` puts a
+//! LayerNorm after each hidden layer of the critics and the value network, which
+//! bounds what they say about states never regressed (the last H states of each
+//! demo, seen only as s'), through which plain critics can drift without limit.
 //!
 //! Step 3 reads only values computed before steps 1 and 2 change anything, so with
 //! `parallel` (the default) it runs on a second thread while they run here: bit
@@ -19,17 +25,18 @@
 use std::collections::HashMap;
 
 use himaq_common::config::IqlConfig;
-use himaq_common::nets::mlp;
 use himaq_common::policy::PolicyNet;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use tch::nn::{self, Module};
 use tch::{Device, Kind, TchError, Tensor};
 
+use super::networks::critic_mlp;
+use super::behaviour_prior::{kl_from_prior, BehaviourPrior, PriorFit};
 use super::{counter, load_variables, named_variables, Algorithm, Data, UpdateStats};
 use crate::optim::{soft_update, Adam};
 use crate::parallel::join;
-use crate::replay::Batch;
+use crate::replay::{Batch, Replay};
 
 /// Two critics Q(s, onehot(a)) -> scalar.
 struct TwinQ {
@@ -38,9 +45,17 @@ struct TwinQ {
 }
 
 impl TwinQ {
-    fn new(obs_dim: usize, codes: usize, hidden: usize, device: Device) -> Self {
+    fn new(obs_dim: usize, codes: usize, hidden: usize, layer_norm: bool, device: Device) -> Self {
         let vs = nn::VarStore::new(device);
-        let q = [0, 1].map(|i| mlp(vs.root() / format!("q{i}"), obs_dim + codes, hidden, 1));
+        let q = [0, 1].map(|i| {
+            critic_mlp(
+                vs.root() / format!("q{i}"),
+                obs_dim + codes,
+                hidden,
+                1,
+                layer_norm,
+            )
+        });
         Self { vs, q }
     }
 
@@ -63,6 +78,9 @@ pub struct Iql {
     value_vs: nn::VarStore,
     value: nn::Sequential,
     value_opt: Adam,
+    /// MAQ's behaviour prior (None when `prior_kl_coefficient` is 0).
+    prior: Option<BehaviourPrior>,
+    prior_fitted: bool,
     updates: u64,
     /// The policy step on a second thread (same results).
     parallel: bool,
@@ -73,15 +91,19 @@ pub struct Iql {
 impl Iql {
     pub fn new(cfg: &IqlConfig, gamma: f64, policy: PolicyNet, device: Device) -> Self {
         let (obs_dim, codes, hidden) = (policy.obs_dim, policy.codes, policy.hidden);
-        let critics = TwinQ::new(obs_dim, codes, hidden, device);
-        let mut target_critics = TwinQ::new(obs_dim, codes, hidden, device);
+        let layer_norm = cfg.critic_layer_norm;
+        let critics = TwinQ::new(obs_dim, codes, hidden, layer_norm, device);
+        let mut target_critics = TwinQ::new(obs_dim, codes, hidden, layer_norm, device);
         target_critics
             .vs
             .copy(&critics.vs)
             .expect("same critic layout");
         target_critics.vs.freeze();
         let value_vs = nn::VarStore::new(device);
-        let value = mlp(value_vs.root() / "v", obs_dim, hidden, 1);
+        let value = critic_mlp(value_vs.root() / "v", obs_dim, hidden, 1, layer_norm);
+        // Made last, so the other networks' initial weights do not depend on it.
+        let prior = (cfg.prior_kl_coefficient > 0.0)
+            .then(|| BehaviourPrior::new(obs_dim, codes, hidden, device));
         Self {
             policy_opt: Adam::new(&policy.vs, cfg.learning_rate),
             critic_opt: Adam::new(&critics.vs, cfg.learning_rate),
@@ -94,6 +116,8 @@ impl Iql {
             target_critics,
             value_vs,
             value,
+            prior,
+            prior_fitted: false,
             updates: 0,
             parallel: true,
             fused: true,
@@ -121,6 +145,26 @@ impl Iql {
         self
     }
 
+    /// Fits the behaviour prior on the human windows, once; None when there is
+    /// no prior, it is fitted already, or there is no human data yet.
+    pub fn fit_prior(&mut self, human: &Replay, rng: &mut ChaCha8Rng) -> Option<PriorFit> {
+        let prior = self.prior.as_mut().filter(|_| !self.prior_fitted)?;
+        if human.is_empty() {
+            return None;
+        }
+        let fit = prior.fit(human, &self.cfg, rng);
+        self.prior_fitted = true;
+        tracing::info!(
+            "behaviour prior fitted on {} human windows: {} epochs, cross-entropy {:.4}, \
+             accuracy {:.1}%",
+            fit.windows,
+            fit.epochs,
+            fit.final_loss,
+            100.0 * fit.accuracy
+        );
+        Some(fit)
+    }
+
     /// Offline: human data only. Online: uniform over human and online together.
     fn sample(&self, data: &Data<'_>, rng: &mut ChaCha8Rng) -> Option<Batch> {
         let device = self.policy.vs.device();
@@ -140,7 +184,7 @@ impl Iql {
         parts.into_iter().reduce(Batch::concat)
     }
 
-    /// One IQL step on a batch.
+    /// One IQL step on a batch (with the prior's KL term once it is fitted).
     pub fn update_on(&mut self, b: &Batch) -> UpdateStats {
         let onehot = b.codes.one_hot(self.codes).to_kind(Kind::Float);
         let target_q = tch::no_grad(|| {
@@ -158,12 +202,19 @@ impl Iql {
                 .clamp_max(self.cfg.max_weight)
         });
 
+        let prior_log_probs = self
+            .prior
+            .as_ref()
+            .filter(|_| self.prior_fitted)
+            .map(|prior| prior.log_probs(&b.states));
+
         // 3. (on the second thread) advantage-weighted regression onto the data's
-        //    codes.
-        let (policy, policy_opt, clip) = (
+        //    codes, held near the behaviour prior.
+        let (policy, policy_opt, clip, kl_coefficient) = (
             &mut self.policy,
             &mut self.policy_opt,
             self.cfg.gradient_clip,
+            self.cfg.prior_kl_coefficient,
         );
         let (states_there, codes_there, weights_there) = (
             b.states.shallow_clone(),
@@ -171,14 +222,18 @@ impl Iql {
             weights.shallow_clone(),
         );
         let policy_step = move || {
-            let log_prob = policy
-                .logits(&states_there)
-                .log_softmax(1, Kind::Float)
+            let log_probs = policy.logits(&states_there).log_softmax(1, Kind::Float);
+            let log_prob = log_probs
                 .gather(1, &codes_there.unsqueeze(1), false)
                 .squeeze_dim(1);
-            let policy_loss = -(&weights_there * log_prob).mean(Kind::Float);
+            let awr_loss = -(&weights_there * log_prob).mean(Kind::Float);
+            let kl = prior_log_probs.map(|prior| kl_from_prior(&prior, &log_probs));
+            let policy_loss = match &kl {
+                Some(kl) => &awr_loss + kl * kl_coefficient,
+                None => awr_loss.shallow_clone(),
+            };
             policy_opt.backward_step_clip(&policy_loss, clip);
-            policy_loss
+            (awr_loss, kl)
         };
         let value_and_critic_steps = || {
             let diff = &target_q - &v;
@@ -209,10 +264,10 @@ impl Iql {
             );
             (value_loss, critic_loss, q)
         };
-        let ((value_loss, critic_loss, q), policy_loss) =
+        let ((value_loss, critic_loss, q), (policy_loss, kl)) =
             join(self.parallel, value_and_critic_steps, policy_step);
         self.updates += 1;
-        UpdateStats(vec![
+        let mut stats = vec![
             ("value_loss", value_loss.double_value(&[])),
             ("critic_loss", critic_loss.double_value(&[])),
             ("policy_loss", policy_loss.double_value(&[])),
@@ -221,12 +276,17 @@ impl Iql {
                 "advantage_weight_mean",
                 weights.mean(Kind::Float).double_value(&[]),
             ),
-        ])
+        ];
+        if let Some(kl) = kl {
+            stats.push(("prior_kl", kl.double_value(&[])));
+        }
+        UpdateStats(stats)
     }
 }
 
 impl Algorithm for Iql {
     fn update(&mut self, data: &Data<'_>, rng: &mut ChaCha8Rng) -> Option<UpdateStats> {
+        self.fit_prior(data.human, rng);
         let batch = self.sample(data, rng)?;
         Some(self.update_on(&batch))
     }
@@ -251,6 +311,13 @@ impl Algorithm for Iql {
         out.extend(self.policy_opt.state_tensors("actor_opt"));
         out.extend(self.critic_opt.state_tensors("critic_opt"));
         out.extend(self.value_opt.state_tensors("value_opt"));
+        if let Some(prior) = &self.prior {
+            out.extend(named_variables(&prior.vs, "prior"));
+            out.push((
+                "iql.prior_fitted".into(),
+                Tensor::from(self.prior_fitted as i64),
+            ));
+        }
         out.push(("iql.updates".into(), Tensor::from(self.updates as i64)));
         out
     }
@@ -264,6 +331,19 @@ impl Algorithm for Iql {
         self.critic_opt.load_state(saved, "critic_opt")?;
         self.value_opt.load_state(saved, "value_opt")?;
         self.updates = counter(saved, "iql.updates")? as u64;
+        if let Some(prior) = &mut self.prior {
+            if saved.contains_key("iql.prior_fitted") {
+                load_variables(&mut prior.vs, saved, "prior")?;
+                self.prior_fitted = counter(saved, "iql.prior_fitted")? != 0;
+            } else {
+                // A checkpoint of a build without the prior: it is fitted at
+                // the next update, and the KL term applies from there on.
+                tracing::warn!(
+                    "the checkpoint has no behaviour prior; one is fitted on the human \
+                     windows before the next update"
+                );
+            }
+        }
         Ok(())
     }
 }

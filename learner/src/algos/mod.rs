@@ -2,6 +2,7 @@
 //! "RLPD" when half of every batch is human data, plain SAC when none is) and
 //! [`iql`]. The learner loop drives them through [`Algorithm`].
 
+pub mod behaviour_prior;
 pub mod discrete_sac;
 pub mod iql;
 pub mod networks;

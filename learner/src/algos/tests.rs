@@ -187,12 +187,113 @@ fn iql_extracts_the_best_data_code() {
         batch_size: 64,
         tau: 0.05,
         expectile: 0.9,
+        // The behaviour prior of random codes is uniform and would only blunt
+        // what this test looks at; `the_behaviour_prior_holds_iqls_policy_back`
+        // covers it.
+        prior_kl_coefficient: 0.0,
         ..Default::default()
     };
     let mut iql = Iql::new(&cfg, 0.99, seeded_policy(), Device::Cpu);
     train(&mut iql, &empty, &human, 2500, &mut rng);
     assert_eq!(greedy(iql.policy(), &B), 2);
     assert_eq!(greedy(iql.policy(), &A), 0);
+}
+
+/// Probability of `code` in `state` under the policy.
+fn probability(policy: &PolicyNet, state: &[f32; 2], code: i64) -> f64 {
+    let obs = Tensor::from_slice(state).view([1, 2]);
+    tch::no_grad(|| policy.logits(&obs))
+        .softmax(1, tch::Kind::Float)
+        .double_value(&[0, code])
+}
+
+/// MAQ's KL term towards the behaviour prior: the demonstrators' codes in B are
+/// uniformly random, so the prior there is uniform and, weighted strongly, keeps
+/// the policy from collapsing onto the rewarding code as plain IQL does.
+#[test]
+fn the_behaviour_prior_holds_iqls_policy_back() {
+    let _guard = crate::torch_rng_lock();
+    let run = |coefficient: f64| -> (f64, Option<f64>) {
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let human = random_data(512, &mut rng);
+        let empty = Replay::new(1, 2);
+        let cfg = IqlConfig {
+            batch_size: 64,
+            tau: 0.05,
+            expectile: 0.9,
+            prior_kl_coefficient: coefficient,
+            prior_epochs: 20,
+            ..Default::default()
+        };
+        let mut iql = Iql::new(&cfg, 0.99, seeded_policy(), Device::Cpu);
+        let stats: HashMap<_, _> = train(&mut iql, &empty, &human, 1500, &mut rng)
+            .0
+            .into_iter()
+            .collect();
+        (
+            probability(iql.policy(), &B, 2),
+            stats.get("prior_kl").copied(),
+        )
+    };
+    let (plain, no_kl) = run(0.0);
+    let (held, kl) = run(20.0);
+    assert_eq!(no_kl, None, "no prior, no KL figure");
+    let kl = kl.expect("the prior was fitted at the first update");
+    assert!(kl.is_finite() && kl > 0.0, "KL {kl}");
+    eprintln!("p(2 | B): plain IQL {plain:.3}, with the prior {held:.3}");
+    assert!(plain > 0.8, "plain IQL is sure of B's rewarding code: {plain}");
+    assert!(
+        held < plain - 0.2,
+        "the prior holds the policy nearer uniform: {held} vs {plain}"
+    );
+}
+
+/// IQL with its behaviour prior saved mid-run and loaded into fresh networks
+/// goes on exactly as if never stopped (the prior is not fitted again).
+#[test]
+fn iql_state_with_the_prior_round_trips() {
+    let _guard = crate::torch_rng_lock();
+    let cfg = IqlConfig {
+        batch_size: 32,
+        prior_epochs: 3,
+        ..Default::default()
+    };
+    let run = |stop_at: Option<usize>| -> Vec<(String, Tensor)> {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let human = random_data(128, &mut rng);
+        let empty = Replay::new(1, 2);
+        let mut iql = Iql::new(&cfg, 0.99, seeded_policy(), Device::Cpu);
+        for i in 0..30 {
+            if Some(i) == stop_at {
+                let dir = tempfile::tempdir().unwrap();
+                let path = dir.path().join("learner.safetensors");
+                Tensor::write_safetensors(&iql.state_tensors(), &path).unwrap();
+                let saved: HashMap<String, Tensor> = Tensor::read_safetensors(&path)
+                    .unwrap()
+                    .into_iter()
+                    .collect();
+                tch::manual_seed(99);
+                iql = Iql::new(&cfg, 0.99, PolicyNet::new(2, 4, 32, Device::Cpu), Device::Cpu);
+                iql.load_state(&saved).unwrap();
+            }
+            iql.update(
+                &Data {
+                    online: &empty,
+                    human: &human,
+                },
+                &mut rng,
+            )
+            .unwrap();
+        }
+        iql.state_tensors()
+    };
+    let (straight, resumed) = (run(None), run(Some(11)));
+    assert!(straight.iter().any(|(name, _)| name.starts_with("prior.")));
+    assert_eq!(straight.len(), resumed.len());
+    for ((name, a), (other, b)) in straight.iter().zip(&resumed) {
+        assert_eq!(name, other);
+        assert!(a.equal(b), "{name} differs after the resume");
+    }
 }
 
 #[test]
@@ -270,19 +371,30 @@ fn parallel_updates_equal_serial_ones_bit_for_bit() {
             );
         }
     }
-    let iql = |parallel: bool| -> Vec<(String, Tensor)> {
-        let mut rng = ChaCha8Rng::seed_from_u64(4);
-        let online = random_data(256, &mut rng);
-        let human = random_data(128, &mut rng);
-        let cfg = IqlConfig::default();
-        let mut iql = Iql::new(&cfg, 0.99, seeded_policy(), Device::Cpu).with_parallel(parallel);
-        train(&mut iql, &online, &human, 30, &mut rng);
-        iql.state_tensors()
-    };
-    for ((name, a), (_, b)) in iql(false).iter().zip(&iql(true)) {
-        assert!(
-            a.equal(b),
-            "IQL's {name} differs between serial and parallel updates"
+    for layer_norm in [false, true] {
+        let iql = |parallel: bool| -> Vec<(String, Tensor)> {
+            let mut rng = ChaCha8Rng::seed_from_u64(4);
+            let online = random_data(256, &mut rng);
+            let human = random_data(128, &mut rng);
+            let cfg = IqlConfig {
+                critic_layer_norm: layer_norm,
+                ..Default::default()
+            };
+            let mut iql =
+                Iql::new(&cfg, 0.99, seeded_policy(), Device::Cpu).with_parallel(parallel);
+            train(&mut iql, &online, &human, 30, &mut rng);
+            iql.state_tensors()
+        };
+        let (serial_run, parallel_run) = (iql(false), iql(true));
+        assert_eq!(
+            serial_run.iter().any(|(name, _)| name.contains(".ln0.")),
+            layer_norm
         );
+        for ((name, a), (_, b)) in serial_run.iter().zip(&parallel_run) {
+            assert!(
+                a.equal(b),
+                "IQL's {name} differs between serial and parallel updates"
+            );
+        }
     }
 }
