@@ -257,7 +257,10 @@ fn iql_learns_offline_first_and_sac_needs_no_demos() {
         .iter()
         .filter_map(|r| r["prior_kl"].as_f64())
         .collect();
-    assert!(!kl.is_empty() && kl.iter().all(|k| k.is_finite() && *k >= 0.0), "{kl:?}");
+    assert!(
+        !kl.is_empty() && kl.iter().all(|k| k.is_finite() && *k >= 0.0),
+        "{kl:?}"
+    );
     let last = lines.last().unwrap();
     assert!(last["macro_decisions"].as_u64().unwrap() >= 600);
     assert!(last["updates"].as_u64().unwrap() >= 400 + 300, "{last}");

@@ -109,7 +109,12 @@ mod tests {
         // Row 1: 0.5 ln(0.5/0.25) + 0.5 ln(0.5/0.75); row 2: 0; mean of the two.
         let expected = 0.5 * (0.5 * 2f64.ln() + 0.5 * (0.5f64 / 0.75).ln());
         assert!((kl - expected).abs() < 1e-6, "{kl} vs {expected}");
-        assert!(kl_from_prior(&prior.log(), &prior.log()).double_value(&[]).abs() < 1e-7);
+        assert!(
+            kl_from_prior(&prior.log(), &prior.log())
+                .double_value(&[])
+                .abs()
+                < 1e-7
+        );
     }
 
     /// Codes that follow from the state are learnt to the last window.

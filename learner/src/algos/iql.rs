@@ -31,8 +31,8 @@ use rand_chacha::ChaCha8Rng;
 use tch::nn::{self, Module};
 use tch::{Device, Kind, TchError, Tensor};
 
-use super::networks::critic_mlp;
 use super::behaviour_prior::{kl_from_prior, BehaviourPrior, PriorFit};
+use super::networks::critic_mlp;
 use super::{counter, load_variables, named_variables, Algorithm, Data, UpdateStats};
 use crate::optim::{soft_update, Adam};
 use crate::parallel::join;

@@ -1,6 +1,7 @@
 //! The RL algorithms over subaction codes, one file each: [`discrete_sac`] (MAQ's
 //! "RLPD" when half of every batch is human data, plain SAC when none is) and
-//! [`iql`]. The learner loop drives them through [`Algorithm`].
+//! [`iql`] (with MAQ's [`behaviour_prior`]). The learner loop drives them through
+//! [`Algorithm`].
 
 pub mod behaviour_prior;
 pub mod discrete_sac;

@@ -241,7 +241,10 @@ fn the_behaviour_prior_holds_iqls_policy_back() {
     let kl = kl.expect("the prior was fitted at the first update");
     assert!(kl.is_finite() && kl > 0.0, "KL {kl}");
     eprintln!("p(2 | B): plain IQL {plain:.3}, with the prior {held:.3}");
-    assert!(plain > 0.8, "plain IQL is sure of B's rewarding code: {plain}");
+    assert!(
+        plain > 0.8,
+        "plain IQL is sure of B's rewarding code: {plain}"
+    );
     assert!(
         held < plain - 0.2,
         "the prior holds the policy nearer uniform: {held} vs {plain}"
@@ -273,7 +276,12 @@ fn iql_state_with_the_prior_round_trips() {
                     .into_iter()
                     .collect();
                 tch::manual_seed(99);
-                iql = Iql::new(&cfg, 0.99, PolicyNet::new(2, 4, 32, Device::Cpu), Device::Cpu);
+                iql = Iql::new(
+                    &cfg,
+                    0.99,
+                    PolicyNet::new(2, 4, 32, Device::Cpu),
+                    Device::Cpu,
+                );
                 iql.load_state(&saved).unwrap();
             }
             iql.update(
