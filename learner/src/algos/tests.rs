@@ -76,6 +76,18 @@ fn greedy(policy: &PolicyNet, state: &[f32; 2]) -> i64 {
         .int64_value(&[0])
 }
 
+/// An algorithm's state written to a safetensors file and read back, as a
+/// checkpoint does.
+fn through_a_file(state: Vec<(String, Tensor)>) -> HashMap<String, Tensor> {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("learner.safetensors");
+    Tensor::write_safetensors(&state, &path).unwrap();
+    Tensor::read_safetensors(&path)
+        .unwrap()
+        .into_iter()
+        .collect()
+}
+
 fn seeded_policy() -> PolicyNet {
     tch::manual_seed(0);
     PolicyNet::new(2, 4, 32, Device::Cpu)
@@ -268,13 +280,7 @@ fn iql_state_with_the_prior_round_trips() {
         let mut iql = Iql::new(&cfg, 0.99, seeded_policy(), Device::Cpu);
         for i in 0..30 {
             if Some(i) == stop_at {
-                let dir = tempfile::tempdir().unwrap();
-                let path = dir.path().join("learner.safetensors");
-                Tensor::write_safetensors(&iql.state_tensors(), &path).unwrap();
-                let saved: HashMap<String, Tensor> = Tensor::read_safetensors(&path)
-                    .unwrap()
-                    .into_iter()
-                    .collect();
+                let saved = through_a_file(iql.state_tensors());
                 tch::manual_seed(99);
                 iql = Iql::new(
                     &cfg,
@@ -313,13 +319,7 @@ fn state_round_trips_and_training_continues_identically() {
         let mut sac = DiscreteSac::new(&sac_config(), 0.5, 0.99, seeded_policy(), Device::Cpu);
         for i in 0..40 {
             if Some(i) == stop_at {
-                let dir = tempfile::tempdir().unwrap();
-                let path = dir.path().join("learner.safetensors");
-                Tensor::write_safetensors(&sac.state_tensors(), &path).unwrap();
-                let saved: HashMap<String, Tensor> = Tensor::read_safetensors(&path)
-                    .unwrap()
-                    .into_iter()
-                    .collect();
+                let saved = through_a_file(sac.state_tensors());
                 tch::manual_seed(99); // fresh networks, different initial weights
                 sac = DiscreteSac::new(
                     &sac_config(),
