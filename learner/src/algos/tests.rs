@@ -76,16 +76,35 @@ fn greedy(policy: &PolicyNet, state: &[f32; 2]) -> i64 {
         .int64_value(&[0])
 }
 
-/// An algorithm's state written to a safetensors file and read back, as a
-/// checkpoint does.
-fn through_a_file(state: Vec<(String, Tensor)>) -> HashMap<String, Tensor> {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("learner.safetensors");
-    Tensor::write_safetensors(&state, &path).unwrap();
-    Tensor::read_safetensors(&path)
-        .unwrap()
-        .into_iter()
-        .collect()
+/// `updates` gradient steps of the algorithm `new` makes; at `stop_at` its state
+/// goes through a safetensors file, as a checkpoint's does, into an algorithm
+/// made afresh with other initial weights.
+fn train_with_a_resume<A: Algorithm>(
+    new: impl Fn(PolicyNet) -> A,
+    online: &Replay,
+    human: &Replay,
+    updates: usize,
+    stop_at: Option<usize>,
+    rng: &mut ChaCha8Rng,
+) -> A {
+    let mut algo = new(seeded_policy());
+    for i in 0..updates {
+        if Some(i) == stop_at {
+            let dir = tempfile::tempdir().unwrap();
+            let path = dir.path().join("learner.safetensors");
+            Tensor::write_safetensors(&algo.state_tensors(), &path).unwrap();
+            let saved: HashMap<String, Tensor> = Tensor::read_safetensors(&path)
+                .unwrap()
+                .into_iter()
+                .collect();
+            tch::manual_seed(99); // fresh networks, different initial weights
+            algo = new(PolicyNet::new(2, 4, 32, Device::Cpu));
+            algo.load_state(&saved).unwrap();
+        }
+        algo.update(&Data { online, human }, rng)
+            .expect("enough data to batch");
+    }
+    algo
 }
 
 fn seeded_policy() -> PolicyNet {
@@ -277,29 +296,8 @@ fn iql_state_with_the_prior_round_trips() {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
         let human = random_data(128, &mut rng);
         let empty = Replay::new(1, 2);
-        let mut iql = Iql::new(&cfg, 0.99, seeded_policy(), Device::Cpu);
-        for i in 0..30 {
-            if Some(i) == stop_at {
-                let saved = through_a_file(iql.state_tensors());
-                tch::manual_seed(99);
-                iql = Iql::new(
-                    &cfg,
-                    0.99,
-                    PolicyNet::new(2, 4, 32, Device::Cpu),
-                    Device::Cpu,
-                );
-                iql.load_state(&saved).unwrap();
-            }
-            iql.update(
-                &Data {
-                    online: &empty,
-                    human: &human,
-                },
-                &mut rng,
-            )
-            .unwrap();
-        }
-        iql.state_tensors()
+        let new = |policy| Iql::new(&cfg, 0.99, policy, Device::Cpu);
+        train_with_a_resume(new, &empty, &human, 30, stop_at, &mut rng).state_tensors()
     };
     let (straight, resumed) = (run(None), run(Some(11)));
     assert!(straight.iter().any(|(name, _)| name.starts_with("prior.")));
@@ -316,30 +314,10 @@ fn state_round_trips_and_training_continues_identically() {
     let run = |stop_at: Option<usize>| -> Vec<f32> {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let online = random_data(256, &mut rng);
-        let mut sac = DiscreteSac::new(&sac_config(), 0.5, 0.99, seeded_policy(), Device::Cpu);
-        for i in 0..40 {
-            if Some(i) == stop_at {
-                let saved = through_a_file(sac.state_tensors());
-                tch::manual_seed(99); // fresh networks, different initial weights
-                sac = DiscreteSac::new(
-                    &sac_config(),
-                    0.5,
-                    0.99,
-                    PolicyNet::new(2, 4, 32, Device::Cpu),
-                    Device::Cpu,
-                );
-                sac.load_state(&saved).unwrap();
-            }
-            sac.update(
-                &Data {
-                    online: &online,
-                    human: &online,
-                },
-                &mut rng,
-            )
-            .unwrap();
-        }
-        sac.policy().flat_params()
+        let new = |policy| DiscreteSac::new(&sac_config(), 0.5, 0.99, policy, Device::Cpu);
+        train_with_a_resume(new, &online, &online, 40, stop_at, &mut rng)
+            .policy()
+            .flat_params()
     };
     assert_eq!(run(None), run(Some(17)));
 }
