@@ -205,6 +205,17 @@ fn reference_rlpd_options_run() {
     assert_eq!(greedy(sac.policy(), &B), 2);
 }
 
+/// IQL for the chain: expectile 0.9 (see below), fast targets.
+fn chain_iql_config(prior_kl_coefficient: f64) -> IqlConfig {
+    IqlConfig {
+        batch_size: 64,
+        tau: 0.05,
+        expectile: 0.9,
+        prior_kl_coefficient,
+        ..Default::default()
+    }
+}
+
 #[test]
 fn iql_extracts_the_best_data_code() {
     let _guard = crate::torch_rng_lock();
@@ -214,16 +225,9 @@ fn iql_extracts_the_best_data_code() {
     // With uniformly random data, V(B) at expectile 0.7 is 0.44 (the expectile of
     // {1, 0, 0, 0}), so Q(A, 0) = 0.43 < 0.5 and IQL rightly keeps code 1; at
     // expectile 0.9, V(B) = 0.75 and the path through B wins.
-    let cfg = IqlConfig {
-        batch_size: 64,
-        tau: 0.05,
-        expectile: 0.9,
-        // The behaviour prior of random codes is uniform and would only blunt
-        // what this test looks at; `the_behaviour_prior_holds_iqls_policy_back`
-        // covers it.
-        prior_kl_coefficient: 0.0,
-        ..Default::default()
-    };
+    // The behaviour prior of random codes is uniform and would only blunt what
+    // this test looks at; `the_behaviour_prior_holds_iqls_policy_back` covers it.
+    let cfg = chain_iql_config(0.0);
     let mut iql = Iql::new(&cfg, 0.99, seeded_policy(), Device::Cpu);
     train(&mut iql, &empty, &human, 2500, &mut rng);
     assert_eq!(greedy(iql.policy(), &B), 2);
@@ -249,12 +253,8 @@ fn the_behaviour_prior_holds_iqls_policy_back() {
         let human = random_data(512, &mut rng);
         let empty = Replay::new(1, 2);
         let cfg = IqlConfig {
-            batch_size: 64,
-            tau: 0.05,
-            expectile: 0.9,
-            prior_kl_coefficient: coefficient,
             prior_epochs: 20,
-            ..Default::default()
+            ..chain_iql_config(coefficient)
         };
         let mut iql = Iql::new(&cfg, 0.99, seeded_policy(), Device::Cpu);
         let stats: HashMap<_, _> = train(&mut iql, &empty, &human, 1500, &mut rng)
