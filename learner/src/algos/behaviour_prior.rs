@@ -29,6 +29,8 @@ pub struct PriorFit {
 pub struct BehaviourPrior {
     pub(super) vs: nn::VarStore,
     net: nn::Sequential,
+    /// Whether `fit` has run (the KL term applies from then on).
+    pub fitted: bool,
 }
 
 impl BehaviourPrior {
@@ -36,7 +38,11 @@ impl BehaviourPrior {
     pub fn new(obs_dim: usize, codes: usize, hidden: usize, device: Device) -> Self {
         let vs = nn::VarStore::new(device);
         let net = mlp(vs.root() / "prior", obs_dim, hidden, codes);
-        Self { vs, net }
+        Self {
+            vs,
+            net,
+            fitted: false,
+        }
     }
 
     /// Log-probabilities of every code (no gradient: the prior stays frozen).
@@ -77,6 +83,7 @@ impl BehaviourPrior {
                 .sum(Kind::Int64)
                 .int64_value(&[])
         });
+        self.fitted = true;
         PriorFit {
             windows: human.len(),
             epochs: cfg.prior_epochs,

@@ -80,7 +80,6 @@ pub struct Iql {
     value_opt: Adam,
     /// MAQ's behaviour prior (None when `prior_kl_coefficient` is 0).
     prior: Option<BehaviourPrior>,
-    prior_fitted: bool,
     updates: u64,
     /// The policy step on a second thread (same results).
     parallel: bool,
@@ -117,7 +116,6 @@ impl Iql {
             value_vs,
             value,
             prior,
-            prior_fitted: false,
             updates: 0,
             parallel: true,
             fused: true,
@@ -148,12 +146,11 @@ impl Iql {
     /// Fits the behaviour prior on the human windows, once; None when there is
     /// no prior, it is fitted already, or there is no human data yet.
     pub fn fit_prior(&mut self, human: &Replay, rng: &mut ChaCha8Rng) -> Option<PriorFit> {
-        let prior = self.prior.as_mut().filter(|_| !self.prior_fitted)?;
+        let prior = self.prior.as_mut().filter(|prior| !prior.fitted)?;
         if human.is_empty() {
             return None;
         }
         let fit = prior.fit(human, &self.cfg, rng);
-        self.prior_fitted = true;
         tracing::info!(
             "behaviour prior fitted on {} human windows: {} epochs, cross-entropy {:.4}, \
              accuracy {:.1}%",
@@ -205,7 +202,7 @@ impl Iql {
         let prior_log_probs = self
             .prior
             .as_ref()
-            .filter(|_| self.prior_fitted)
+            .filter(|prior| prior.fitted)
             .map(|prior| prior.log_probs(&b.states));
 
         // 3. (on the second thread) advantage-weighted regression onto the data's
@@ -313,10 +310,7 @@ impl Algorithm for Iql {
         out.extend(self.value_opt.state_tensors("value_opt"));
         if let Some(prior) = &self.prior {
             out.extend(named_variables(&prior.vs, "prior"));
-            out.push((
-                "iql.prior_fitted".into(),
-                Tensor::from(self.prior_fitted as i64),
-            ));
+            out.push(("iql.prior_fitted".into(), Tensor::from(prior.fitted as i64)));
         }
         out.push(("iql.updates".into(), Tensor::from(self.updates as i64)));
         out
@@ -334,7 +328,7 @@ impl Algorithm for Iql {
         if let Some(prior) = &mut self.prior {
             if saved.contains_key("iql.prior_fitted") {
                 load_variables(&mut prior.vs, saved, "prior")?;
-                self.prior_fitted = counter(saved, "iql.prior_fitted")? != 0;
+                prior.fitted = counter(saved, "iql.prior_fitted")? != 0;
             } else {
                 // A checkpoint of a build without the prior: it is fitted at
                 // the next update, and the KL term applies from there on.
