@@ -7,9 +7,14 @@ use serde_json::Value;
 
 /// (x, y) points of `key` against macro decisions, from the lines that have it.
 pub fn series(records: &[Value], key: &str) -> Vec<(f64, f64)> {
+    series_against(records, "macro_decisions", key)
+}
+
+/// (x, y) points of `key` against `x_key`, from the lines that have both.
+pub fn series_against(records: &[Value], x_key: &str, key: &str) -> Vec<(f64, f64)> {
     records
         .iter()
-        .filter_map(|r| Some((r.get("macro_decisions")?.as_f64()?, r.get(key)?.as_f64()?)))
+        .filter_map(|r| Some((r.get(x_key)?.as_f64()?, r.get(key)?.as_f64()?)))
         .filter(|(_, y)| y.is_finite())
         .collect()
 }
@@ -22,7 +27,9 @@ pub fn read_metrics(run_dir: &Path) -> std::io::Result<Vec<Value>> {
         .collect())
 }
 
-/// Writes `plots/{return,success,losses}.svg`.
+/// Writes `plots/{return,success,losses,values}.svg`: episodes against macro
+/// decisions; losses and values against gradient updates, which also count IQL's
+/// offline stage (no decisions yet).
 pub fn write(run_dir: &Path) -> std::io::Result<()> {
     let records = read_metrics(run_dir)?;
     let dir = run_dir.join("plots");
@@ -30,6 +37,19 @@ pub fn write(run_dir: &Path) -> std::io::Result<()> {
     let named = |name: &str, key: &str| Series {
         name: name.to_string(),
         points: series(&records, key),
+        ..Default::default()
+    };
+    let per_update = |name: &str, key: &str| Series {
+        name: name.to_string(),
+        points: series_against(&records, "updates", key),
+        ..Default::default()
+    };
+    let negated = |name: &str, key: &str| Series {
+        name: name.to_string(),
+        points: series_against(&records, "updates", key)
+            .into_iter()
+            .map(|(x, y)| (x, -y))
+            .collect(),
         ..Default::default()
     };
     let plots = [
@@ -63,14 +83,34 @@ pub fn write(run_dir: &Path) -> std::io::Result<()> {
             "losses.svg",
             LinePlot {
                 title: "Losses".into(),
-                x_label: "macro decisions".into(),
+                x_label: "gradient updates".into(),
                 y_label: "loss (log10)".into(),
                 series: ["critic_loss", "value_loss", "policy_loss", "prior_kl"]
                     .into_iter()
-                    .map(|k| named(k, k))
+                    .map(|k| per_update(k, k))
                     .filter(|s| !s.points.is_empty())
                     .collect(),
                 log_y: true,
+            },
+        ),
+        (
+            // Estimates outside +-bound are impossible returns: diverging critics.
+            "values.svg",
+            LinePlot {
+                title: "Critics' Q: batch mean, range over human windows, possible returns".into(),
+                x_label: "gradient updates".into(),
+                y_label: "Q".into(),
+                series: vec![
+                    per_update("batch mean", "q_mean"),
+                    per_update("human min", "human_q_min"),
+                    per_update("human max", "human_q_max"),
+                    per_update("+bound", "q_bound"),
+                    negated("-bound", "q_bound"),
+                ]
+                .into_iter()
+                .filter(|s| !s.points.is_empty())
+                .collect(),
+                log_y: false,
             },
         ),
     ];

@@ -101,7 +101,11 @@ fn rlpd_learns_evaluates_stops_and_resumes() {
     assert!(out.join("checkpoints/best/policy.safetensors").is_file());
     assert!(out.join("checkpoints/best/evaluation.json").is_file());
     assert!(lines.iter().any(|r| r["eval_success_d4rl"].is_f64()));
-    for plot in ["return.svg", "success.svg", "losses.svg"] {
+    assert!(
+        online.iter().all(|r| r["human_q_max"].is_f64()),
+        "no Q on the human windows: {latest}"
+    );
+    for plot in ["return.svg", "success.svg", "losses.svg", "values.svg"] {
         assert!(out.join("plots").join(plot).is_file(), "{plot} missing");
     }
 
@@ -253,6 +257,15 @@ fn iql_learns_offline_first_and_sac_needs_no_demos() {
     assert!(offline
         .iter()
         .all(|r| r["value_loss"].as_f64().unwrap().is_finite()));
+    // The critics' values of the human windows are watched from the first line on.
+    for r in &offline {
+        let [low, mean, high, bound] = ["human_q_min", "human_q_mean", "human_q_max", "q_bound"]
+            .map(|k| r[k].as_f64().unwrap_or(f64::NAN));
+        assert!(low <= mean && mean <= high && high.is_finite(), "{r}");
+        assert!(bound > 0.0, "{r}");
+    }
+    assert!(log.contains("Q on human windows"), "{log}");
+    assert!(iql.join("plots/values.svg").is_file());
     let kl: Vec<f64> = offline
         .iter()
         .filter_map(|r| r["prior_kl"].as_f64())

@@ -345,6 +345,22 @@ impl Algorithm for DiscreteSac {
         &self.actor
     }
 
+    fn q_of_codes(&self, states: &Tensor, codes: &Tensor) -> Tensor {
+        tch::no_grad(|| {
+            self.critics
+                .forward(states)
+                .gather(
+                    2,
+                    &codes
+                        .view([1, -1, 1])
+                        .expand([self.critics.len() as i64, -1, 1], false),
+                    false,
+                )
+                .squeeze_dim(2)
+                .mean_dim(0, false, Kind::Float)
+        })
+    }
+
     fn state_tensors(&self) -> Vec<(String, Tensor)> {
         let mut out = named_variables(&self.actor.vs, "actor");
         out.extend(named_variables(&self.critics.vs, "critics"));

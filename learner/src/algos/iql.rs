@@ -300,6 +300,15 @@ impl Algorithm for Iql {
         &self.policy
     }
 
+    fn q_of_codes(&self, states: &Tensor, codes: &Tensor) -> Tensor {
+        tch::no_grad(|| {
+            let onehot = codes.one_hot(self.codes).to_kind(Kind::Float);
+            self.critics
+                .forward(states, &onehot)
+                .mean_dim(0, false, Kind::Float)
+        })
+    }
+
     fn state_tensors(&self) -> Vec<(String, Tensor)> {
         let mut out = named_variables(&self.policy.vs, "actor");
         out.extend(named_variables(&self.critics.vs, "critics"));

@@ -41,6 +41,9 @@ pub trait Algorithm {
     fn updates_per_decision(&self) -> f64;
     /// The policy the actors act with.
     fn policy(&self) -> &PolicyNet;
+    /// The critics' Q(s, code) for each state and its given code, averaged over the
+    /// critics (B): what `q_mean` averages over a batch.
+    fn q_of_codes(&self, states: &Tensor, codes: &Tensor) -> Tensor;
     /// Every network, target network, optimizer moment and counter, named.
     fn state_tensors(&self) -> Vec<(String, Tensor)>;
     /// Restores what `state_tensors` saved.

@@ -76,6 +76,25 @@ fn greedy(policy: &PolicyNet, state: &[f32; 2]) -> i64 {
         .int64_value(&[0])
 }
 
+/// The critics' Q(state, code), as the learner's value watch reads them.
+fn q_of(algo: &dyn Algorithm, state: &[f32; 2], code: i64) -> f64 {
+    let obs = Tensor::from_slice(state).view([1, 2]);
+    algo.q_of_codes(&obs, &Tensor::from_slice(&[code]))
+        .double_value(&[0])
+}
+
+/// Terminal transitions' Q-values are their rewards: B's code 2 pays 1, A's code 1
+/// pays 0.5, B's code 0 nothing.
+fn assert_terminal_values(algo: &dyn Algorithm) {
+    for (state, code, reward) in [(&B, 2, 1.0), (&A, 1, 0.5), (&B, 0, 0.0)] {
+        let q = q_of(algo, state, code);
+        assert!(
+            (q - reward).abs() < 0.15,
+            "Q({state:?}, {code}) = {q}, not {reward}"
+        );
+    }
+}
+
 /// `updates` gradient steps of the algorithm `new` makes; at `stop_at` its state
 /// goes through a safetensors file, as a checkpoint's does, into an algorithm
 /// made afresh with other initial weights.
@@ -134,6 +153,7 @@ fn discrete_sac_learns_the_bootstrapped_path() {
         .into_iter()
         .collect();
     assert!(stats["critic_loss"] < 0.05, "{stats:?}");
+    assert_terminal_values(&sac);
     assert_eq!(greedy(sac.policy(), &B), 2, "B: the rewarding code");
     assert_eq!(
         greedy(sac.policy(), &A),
@@ -230,6 +250,7 @@ fn iql_extracts_the_best_data_code() {
     let cfg = chain_iql_config(0.0);
     let mut iql = Iql::new(&cfg, 0.99, seeded_policy(), Device::Cpu);
     train(&mut iql, &empty, &human, 2500, &mut rng);
+    assert_terminal_values(&iql);
     assert_eq!(greedy(iql.policy(), &B), 2);
     assert_eq!(greedy(iql.policy(), &A), 0);
 }

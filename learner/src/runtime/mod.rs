@@ -26,9 +26,11 @@ use crate::replay::Replay;
 
 mod stats;
 mod stream;
+mod value_watch;
 
 use stats::{check_finite, format_duration, short, Interval, StatMeans};
 use stream::{check_order, ActorStream};
+use value_watch::ValueWatch;
 
 /// Why the learner loop stopped with an error.
 #[derive(Debug, thiserror::Error)]
@@ -120,7 +122,17 @@ pub fn run(
     let mut streams: HashMap<u32, ActorStream> = HashMap::new();
     let launcher = run_dir::ParentWatch::new();
 
-    offline_stage(&mut book, algo, &online, human, &mut rng, &mut st, stop)?;
+    let guard = match cfg.train.algo {
+        AlgorithmName::Iql => "--set iql.critic_layer_norm=true",
+        _ => "--set sac.critic_layer_norm=true",
+    };
+    let mut watch = ValueWatch::new(human, cfg.train.gamma, guard, algo.policy().vs.device());
+
+    let data = Data {
+        online: &online,
+        human,
+    };
+    offline_stage(&mut book, &mut watch, algo, data, &mut rng, &mut st, stop)?;
 
     // Online stage. Until the warm-up is over no weights are published and the
     // actors pick uniformly random codes; IQL has no warm-up.
@@ -139,13 +151,6 @@ pub fn run(
     let mut round: Option<Round> = None;
     let mut interval = Interval::new(&st.counters);
     let mut starved = false;
-    // The largest |macro reward| seen bounds every true Q-value by r / (1 - gamma):
-    // estimates far above it mean the critics are diverging.
-    let mut largest_reward = human
-        .rewards
-        .iter()
-        .fold(0.0f64, |m, r| m.max(f64::from(r.abs())));
-    let mut warned_divergence = false;
     loop {
         // The last round drains what is waiting, writes the final metrics line
         // and checkpoints, so that a run always ends with both.
@@ -181,7 +186,7 @@ pub fn run(
                     take_transition(&t, &mut st, &mut streams, &mut interval);
                     if !t.flags.unstable {
                         online.push(&t);
-                        largest_reward = largest_reward.max(t.reward.abs());
+                        watch.see_reward(t.reward);
                     }
                 }
                 Err(err) => {
@@ -258,16 +263,7 @@ pub fn run(
         if finishing || book.last_log.elapsed() >= book.log_every {
             let mut record = interval.record(&st, published, &online, human, book.since_log());
             book.means.drain_into(&mut record);
-            let q_bound = largest_reward / (1.0 - cfg.train.gamma);
-            record["q_bound"] = q_bound.into();
-            if let Some(q) = record["q_mean"].as_f64() {
-                if q.abs() > 3.0 * q_bound && q_bound > 0.0 && !warned_divergence {
-                    tracing::warn!(
-                        "Q estimates ({q:.0}) exceed 3x the largest possible return ({q_bound:.0}): the critics are diverging; reference RLPD's LayerNorm critics (--set sac.critic_layer_norm=true) guard against this"
-                    );
-                    warned_divergence = true;
-                }
-            }
+            watch.annotate(&mut record, algo);
             record["elapsed_s"] = book.started.elapsed().as_secs_f64().into();
             book.metrics.write(&record)?;
             progress_line(cfg, &st.counters, &record, &interval, book.since_log());
@@ -403,9 +399,9 @@ impl<'a> Bookkeeping<'a> {
 /// Offline stage (IQL): updates on the human data alone, before any acting.
 fn offline_stage(
     book: &mut Bookkeeping<'_>,
+    watch: &mut ValueWatch,
     algo: &mut dyn Algorithm,
-    online: &Replay,
-    human: &Replay,
+    data: Data<'_>,
     rng: &mut rand_chacha::ChaCha8Rng,
     st: &mut LoopState,
     stop: &AtomicBool,
@@ -413,11 +409,10 @@ fn offline_stage(
     let total = algo.offline_updates();
     let mut last_count = st.offline_updates_done;
     while st.offline_updates_done < total && !stop.load(Ordering::Relaxed) {
-        let data = Data { online, human };
         let stats = algo.update(&data, rng).ok_or_else(|| {
             LearnerError::NoData(format!(
                 "{} human transitions are fewer than one batch",
-                human.len()
+                data.human.len()
             ))
         })?;
         check_finite(&stats, "offline", st.offline_updates_done)?;
@@ -431,20 +426,24 @@ fn offline_stage(
                 "updates": st.counters.updates, "elapsed_s": book.started.elapsed().as_secs_f64(),
             });
             book.means.drain_into(&mut record);
+            watch.annotate(&mut record, algo);
             book.metrics.write(&record)?;
             tracing::info!(
-                "offline updates {}/{} ({:.1}%) | critic loss {:.4} | policy loss {:.4} | {:.0} updates/s",
+                "offline updates {}/{} ({:.1}%) | critic loss {:.4} | policy loss {:.4} | Q on human windows {:.0}..{:.0} (bound {:.0}) | {:.0} updates/s",
                 st.offline_updates_done,
                 total,
                 100.0 * st.offline_updates_done as f64 / total as f64,
                 record["critic_loss"].as_f64().unwrap_or(f64::NAN),
                 record["policy_loss"].as_f64().unwrap_or(f64::NAN),
+                record["human_q_min"].as_f64().unwrap_or(f64::NAN),
+                record["human_q_max"].as_f64().unwrap_or(f64::NAN),
+                record["q_bound"].as_f64().unwrap_or(f64::NAN),
                 (st.offline_updates_done - last_count) as f64 / dt,
             );
             book.last_log = Instant::now();
             last_count = st.offline_updates_done;
         }
-        book.checkpoint_if_due(st, algo, online, rng)?;
+        book.checkpoint_if_due(st, algo, data.online, rng)?;
     }
     Ok(())
 }
