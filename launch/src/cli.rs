@@ -196,6 +196,8 @@ pub enum DtwChoice {
 pub enum CheckpointChoice {
     Best,
     Latest,
+    /// IQL's policy at the end of its offline stage.
+    Offline,
 }
 
 #[derive(Debug, Args)]

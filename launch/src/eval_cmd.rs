@@ -222,10 +222,20 @@ fn markdown(r: &serde_json::Value) -> String {
     out
 }
 
-/// The policy file: `checkpoints/best/` when asked and present, else the latest.
+/// The policy file: `checkpoints/best/` when asked and present, else the latest;
+/// or the offline stage's, which must exist when asked for.
 fn checkpoint(run_dir: &Path, choice: CheckpointChoice) -> anyhow::Result<(PathBuf, &'static str)> {
     let best = run_dir.join("checkpoints/best/policy.safetensors");
     let latest = run_dir.join("checkpoints/policy.safetensors");
+    if choice == CheckpointChoice::Offline {
+        let offline = run_dir.join("checkpoints/offline/policy.safetensors");
+        anyhow::ensure!(
+            offline.is_file(),
+            "{} has no offline-stage policy (checkpoints/offline/policy.safetensors): only IQL runs whose offline stage finished have one",
+            run_dir.display()
+        );
+        return Ok((offline, "offline"));
+    }
     if choice == CheckpointChoice::Best && best.is_file() {
         return Ok((best, "best"));
     }

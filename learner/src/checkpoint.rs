@@ -4,7 +4,9 @@
 //! (online replay) and `state.json` (the loop's counters, the RNG position, the
 //! best evaluation). A new checkpoint is written to `resume.new/`, then renamed
 //! over the old one, so a crash mid-write leaves the previous one whole.
-//! `checkpoints/policy.safetensors` is the latest policy, for `himaq eval`.
+//! `checkpoints/policy.safetensors` is the latest policy, for `himaq eval`;
+//! `checkpoints/offline/policy.safetensors` the policy at the end of IQL's offline
+//! stage, before any online data.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -135,6 +137,17 @@ pub fn save(
     let policy = checkpoints.join("policy.safetensors");
     algo.policy().vs.save(&policy).map_err(tensors(&policy))?;
     Ok(())
+}
+
+/// Keeps the policy as the offline stage left it in `checkpoints/offline/`.
+pub fn save_offline_policy(
+    checkpoints: &Path,
+    policy: &himaq_common::policy::PolicyNet,
+) -> Result<(), CheckpointError> {
+    let dir = checkpoints.join("offline");
+    std::fs::create_dir_all(&dir).map_err(io(&dir))?;
+    let path = dir.join("policy.safetensors");
+    policy.vs.save(&path).map_err(tensors(&path))
 }
 
 /// What [`save`] wrote, read back.

@@ -185,6 +185,13 @@ fn rlpd_learns_evaluates_stops_and_resumes() {
         "deterministic episodes: same distances"
     );
     assert!(out.join("eval/eval.md").is_file());
+    // Only IQL has an offline stage whose policy is kept.
+    let (output, _, stderr) = run(binary("himaq")
+        .arg("eval")
+        .arg(&out)
+        .args(["--checkpoint", "offline"]));
+    assert!(!output.status.success());
+    assert!(stderr.contains("no offline-stage policy"), "{stderr}");
     let (fast, _) = eval(&["--dtw", "fast"]);
     assert!(
         fast["dtw_s"]["raw"].as_f64() >= e["dtw_s"]["raw"].as_f64().map(|v| v - 1e-9),
@@ -277,6 +284,13 @@ fn iql_learns_offline_first_and_sac_needs_no_demos() {
     let last = lines.last().unwrap();
     assert!(last["macro_decisions"].as_u64().unwrap() >= 600);
     assert!(last["updates"].as_u64().unwrap() >= 400 + 300, "{last}");
+    // The offline stage's policy is kept apart; online updates moved the latest on.
+    assert!(log.contains("offline stage done"), "{log}");
+    let read = |name: &str| std::fs::read(iql.join("checkpoints").join(name)).unwrap();
+    assert_ne!(
+        read("offline/policy.safetensors"),
+        read("policy.safetensors")
+    );
 
     // SAC learns from online data alone: no demos needed once codebooks exist.
     let sac = tmp.path().join("sac");

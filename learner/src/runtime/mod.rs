@@ -444,6 +444,13 @@ fn offline_stage(
             last_count = st.offline_updates_done;
         }
         book.checkpoint_if_due(st, algo, data.online, rng)?;
+        if st.offline_updates_done == total {
+            // The end of a long stage: checkpoint, and keep its policy apart for
+            // `himaq eval --checkpoint offline` (online updates change the latest).
+            book.save(st, algo, data.online, rng)?;
+            checkpoint::save_offline_policy(&book.checkpoints, algo.policy())?;
+            tracing::info!("offline stage done: its policy is in checkpoints/offline/");
+        }
     }
     Ok(())
 }
