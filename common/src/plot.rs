@@ -34,6 +34,9 @@ const BOTTOM: f64 = 50.0;
 fn fmt_tick(v: f64) -> String {
     if v != 0.0 && (v.abs() < 1e-2 || v.abs() >= 1e5) {
         format!("{v:.1e}")
+    } else if v.abs() >= 100.0 {
+        // Ticks split the range evenly; decimals of thousands say nothing.
+        format!("{v:.0}")
     } else {
         format!("{v:.3}")
             .trim_end_matches('0')
@@ -384,5 +387,14 @@ mod tests {
             3 + 2,
             "three bars and two legend keys"
         );
+    }
+
+    #[test]
+    fn tick_labels_stay_short() {
+        assert_eq!(fmt_tick(-19786.886), "-19787");
+        assert_eq!(fmt_tick(0.25), "0.25");
+        assert_eq!(fmt_tick(12.5), "12.5");
+        assert_eq!(fmt_tick(2.0e5), "2.0e5");
+        assert_eq!(fmt_tick(0.001), "1.0e-3");
     }
 }
