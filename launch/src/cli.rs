@@ -58,7 +58,7 @@ pub enum Command {
     Demos(DemosCommand),
     /// The main job: online RL over the codebook's codes with actor processes and a learner.
     #[command(
-        after_help = "Examples:\n  himaq train                                   # HiMAQ+RLPD on door, one actor per core\n  himaq train --actors 2 --steps 20000 --pretrained runs/door-pretrain-l2-s1-...\n  himaq train --algo iql --levels 2 --seed 10\n  himaq train --resume runs/door-rlpd-l2-s1-...   # continue a stopped run\n\nCtrl-C stops the actors, lets the learner checkpoint, and exits 0; --resume goes on from there."
+        after_help = "Examples:\n  himaq train                                   # HiMAQ+RLPD on door, one actor per core\n  himaq train --actors 2 --steps 20000 --pretrained runs/door-pretrain-l2-s1-...\n  himaq train --algo iql --levels 2 --seed 10\n  himaq train --resume runs/door-rlpd-l2-s1-...   # continue a stopped run\n  himaq train --from-offline runs/door-iql-l2-s1-... --set iql.temperature=1\n\nCtrl-C stops the actors, lets the learner checkpoint, and exits 0; --resume goes on from there."
     )]
     Train(TrainArgs),
     /// Send a control command to the actors of a live run.
@@ -246,6 +246,11 @@ pub struct TrainArgs {
     /// (only --steps may change it), no transition, update or episode counted twice.
     #[arg(long, conflicts_with_all = ["task", "algo", "levels", "seed", "pretrained", "out", "demos"])]
     pub resume: Option<PathBuf>,
+    /// Start a new run (into --out, or runs/) whose online stage begins from the
+    /// offline-stage checkpoint of an IQL run: its configuration, changed by
+    /// --steps, --actors and --set, without repeating the offline updates.
+    #[arg(long, conflicts_with_all = ["task", "algo", "levels", "seed", "pretrained", "demos", "resume"])]
+    pub from_offline: Option<PathBuf>,
     #[command(flatten)]
     pub config: ConfigArgs,
 }

@@ -7,12 +7,16 @@ use std::process::ExitCode;
 use himaq_common::codebook::CodebookMeta;
 use himaq_common::config::{self, Algorithm, PretrainConfig, TrainConfig};
 use himaq_common::{demos, run_dir};
+use himaq_learner::checkpoint;
 
 use crate::cli::TrainArgs;
 
 pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     if let Some(dir) = &args.resume {
         return resume(args, dir);
+    }
+    if let Some(source) = &args.from_offline {
+        return from_offline(args, source);
     }
     let mut cfg: TrainConfig = config::resolve(args.config.config.as_deref(), &args.overrides())?;
     if cfg.runtime.actors == 0 {
@@ -83,7 +87,7 @@ fn resume(args: &TrainArgs, dir: &Path) -> anyhow::Result<ExitCode> {
         overrides.push(format!("train.macro_decisions={steps}"));
     }
     let cfg: TrainConfig = config::resolve(Some(&file), &overrides)?;
-    let state = himaq_learner::checkpoint::load_state(&dir.join("checkpoints"))?;
+    let state = checkpoint::load_state(&dir.join("checkpoints"))?;
     let done = state.counters.macro_decisions;
     anyhow::ensure!(
         done < cfg.train.macro_decisions,
@@ -103,6 +107,95 @@ fn resume(args: &TrainArgs, dir: &Path) -> anyhow::Result<ExitCode> {
     let code = crate::supervisor::supervise(&cfg, dir, Some(generation))?;
     println!("{}", dir.display());
     Ok(code)
+}
+
+/// `himaq train --from-offline RUN`: a new run whose online stage starts where
+/// RUN's offline stage ended (networks, optimizer moments, behaviour prior,
+/// counters), so online settings can be compared without repeating IQL's 1e6
+/// offline updates. The new run keeps RUN's offline metrics lines, so its curves
+/// and clock start from there, and names RUN in `source.json`.
+fn from_offline(args: &TrainArgs, source: &Path) -> anyhow::Result<ExitCode> {
+    let offline = source.join("checkpoints").join(checkpoint::OFFLINE_DIR);
+    anyhow::ensure!(
+        offline.join("state.json").is_file(),
+        "{} has no offline-stage checkpoint ({} with state.json): only IQL runs whose offline stage finished keep one",
+        source.display(),
+        offline.display()
+    );
+    let mut overrides: Vec<String> = args.config.set.clone();
+    if let Some(steps) = args.steps {
+        overrides.push(format!("train.macro_decisions={steps}"));
+    }
+    if let Some(actors) = args.actors {
+        overrides.push(format!("runtime.actors={actors}"));
+    }
+    let mut cfg: TrainConfig = config::resolve(Some(&source.join("config.toml")), &overrides)?;
+    let name = run_dir::default_name(
+        cfg.run.task.name(),
+        cfg.train.algo.name(),
+        cfg.codebook.levels,
+        cfg.run.seed,
+    );
+    let dir = run_dir::create(args.out.as_deref(), &name)?;
+    let checkpoints = dir.join("checkpoints");
+    for target in [checkpoint::OFFLINE_DIR, checkpoint::RESUME_DIR] {
+        copy_files(&offline, &checkpoints.join(target))?;
+    }
+    let reference = source.join("eval").join("reference.json");
+    if reference.is_file() {
+        std::fs::copy(&reference, dir.join("eval").join("reference.json"))?;
+    }
+    copy_offline_metrics(&source.join("metrics.jsonl"), &dir.join("metrics.jsonl"))?;
+    let source = source.canonicalize()?;
+    std::fs::write(
+        dir.join("source.json"),
+        serde_json::to_string_pretty(&serde_json::json!({ "offline_stage_of": source }))?,
+    )?;
+    cfg.run.out = Some(dir.canonicalize()?);
+    std::fs::write(dir.join("config.toml"), config::to_toml(&cfg))?;
+    let state = checkpoint::load_state(&checkpoints)?;
+    tracing::info!(
+        "a new online stage from the offline checkpoint of {} ({} updates) into {}",
+        source.display(),
+        state.counters.updates,
+        dir.display()
+    );
+    let code = crate::supervisor::supervise(&cfg, &dir, Some(state.next_generation))?;
+    println!("{}", dir.display());
+    Ok(code)
+}
+
+/// Copies the plain files of one folder into another (created).
+fn copy_files(from: &Path, to: &Path) -> anyhow::Result<()> {
+    std::fs::create_dir_all(to)?;
+    for entry in std::fs::read_dir(from)? {
+        let entry = entry?;
+        if entry.file_type()?.is_file() {
+            std::fs::copy(entry.path(), to.join(entry.file_name()))?;
+        }
+    }
+    Ok(())
+}
+
+/// The `"phase": "offline"` lines of a metrics file, copied into a new one.
+fn copy_offline_metrics(from: &Path, to: &Path) -> anyhow::Result<()> {
+    let text = match std::fs::read_to_string(from) {
+        Ok(text) => text,
+        Err(err) if err.kind() == std::io::ErrorKind::NotFound => String::new(),
+        Err(err) => return Err(anyhow::anyhow!("reading {}: {err}", from.display())),
+    };
+    let mut kept = String::new();
+    for line in text.lines() {
+        let offline = serde_json::from_str::<serde_json::Value>(line)
+            .map(|record| record["phase"] == "offline")
+            .unwrap_or(false);
+        if offline {
+            kept.push_str(line);
+            kept.push('\n');
+        }
+    }
+    std::fs::write(to, kept)?;
+    Ok(())
 }
 
 /// The run's `codebook` section takes the pretrained codebooks' shape, so that

@@ -4,9 +4,11 @@
 //! (online replay) and `state.json` (the loop's counters, the RNG position, the
 //! best evaluation). A new checkpoint is written to `resume.new/`, then renamed
 //! over the old one, so a crash mid-write leaves the previous one whole.
-//! `checkpoints/policy.safetensors` is the latest policy, for `himaq eval`;
-//! `checkpoints/offline/policy.safetensors` the policy at the end of IQL's offline
-//! stage, before any online data.
+//! `checkpoints/policy.safetensors` is the latest policy, for `himaq eval`.
+//! `checkpoints/offline/` is the same kind of folder, written once when IQL's
+//! offline stage ends, before any online data, with that moment's policy beside
+//! it: `himaq eval --checkpoint offline` reads the policy, `himaq train
+//! --from-offline` starts new online stages from the rest.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -21,6 +23,8 @@ use crate::replay::Replay;
 use crate::runtime::LearnerCounters;
 
 pub const RESUME_DIR: &str = "resume";
+/// The offline stage's checkpoint folder, under `checkpoints/`.
+pub const OFFLINE_DIR: &str = "offline";
 
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
@@ -105,8 +109,39 @@ pub fn save(
     online: &Replay,
     state: &LoopState,
 ) -> Result<(), CheckpointError> {
-    std::fs::create_dir_all(checkpoints).map_err(io(checkpoints))?;
-    let fresh = checkpoints.join(format!("{RESUME_DIR}.new"));
+    write_folder(&checkpoints.join(RESUME_DIR), algo, online, state, false)?;
+    let policy = checkpoints.join("policy.safetensors");
+    algo.policy().vs.save(&policy).map_err(tensors(&policy))?;
+    Ok(())
+}
+
+/// Keeps the learner as the offline stage left it, policy included, in
+/// `checkpoints/offline/` (online updates change the resume folder and the
+/// latest policy from here on).
+pub fn save_offline(
+    checkpoints: &Path,
+    algo: &dyn Algorithm,
+    online: &Replay,
+    state: &LoopState,
+) -> Result<(), CheckpointError> {
+    write_folder(&checkpoints.join(OFFLINE_DIR), algo, online, state, true)
+}
+
+/// Writes one checkpoint folder whole: into `<dir>.new`, then renamed over `dir`,
+/// so that a crash mid-write leaves the previous one intact.
+fn write_folder(
+    dir: &Path,
+    algo: &dyn Algorithm,
+    online: &Replay,
+    state: &LoopState,
+    with_policy: bool,
+) -> Result<(), CheckpointError> {
+    let sibling = |suffix: &str| {
+        let mut name = dir.file_name().unwrap_or_default().to_os_string();
+        name.push(suffix);
+        dir.with_file_name(name)
+    };
+    let (fresh, old) = (sibling(".new"), sibling(".old"));
     if fresh.exists() {
         std::fs::remove_dir_all(&fresh).map_err(io(&fresh))?;
     }
@@ -122,32 +157,21 @@ pub fn save(
         source,
     })?;
     std::fs::write(&state_path, text).map_err(io(&state_path))?;
-    let current = checkpoints.join(RESUME_DIR);
-    let old = checkpoints.join(format!("{RESUME_DIR}.old"));
-    if current.exists() {
+    if with_policy {
+        let policy = fresh.join("policy.safetensors");
+        algo.policy().vs.save(&policy).map_err(tensors(&policy))?;
+    }
+    if dir.exists() {
         if old.exists() {
             std::fs::remove_dir_all(&old).map_err(io(&old))?;
         }
-        std::fs::rename(&current, &old).map_err(io(&current))?;
+        std::fs::rename(dir, &old).map_err(io(dir))?;
     }
-    std::fs::rename(&fresh, &current).map_err(io(&fresh))?;
+    std::fs::rename(&fresh, dir).map_err(io(&fresh))?;
     if old.exists() {
         std::fs::remove_dir_all(&old).map_err(io(&old))?;
     }
-    let policy = checkpoints.join("policy.safetensors");
-    algo.policy().vs.save(&policy).map_err(tensors(&policy))?;
     Ok(())
-}
-
-/// Keeps the policy as the offline stage left it in `checkpoints/offline/`.
-pub fn save_offline_policy(
-    checkpoints: &Path,
-    policy: &himaq_common::policy::PolicyNet,
-) -> Result<(), CheckpointError> {
-    let dir = checkpoints.join("offline");
-    std::fs::create_dir_all(&dir).map_err(io(&dir))?;
-    let path = dir.join("policy.safetensors");
-    policy.vs.save(&path).map_err(tensors(&path))
 }
 
 /// What [`save`] wrote, read back.

@@ -292,6 +292,34 @@ fn iql_learns_offline_first_and_sac_needs_no_demos() {
         read("policy.safetensors")
     );
 
+    // A new online stage from the offline checkpoint: no offline update again,
+    // the source's offline curve kept, the new settings recorded.
+    let fork = tmp.path().join("iql-fork");
+    let log = train(
+        &["--from-offline", iql.to_str().unwrap(), "--steps", "300"],
+        &["iql.replay_capacity=200"],
+        Some(&fork),
+    );
+    assert!(
+        log.contains("resumed at 0 macro decisions, 400 updates"),
+        "{log}"
+    );
+    assert!(!log.contains("offline updates 400/400"), "{log}");
+    let forked = metrics(&fork);
+    let copied: Vec<&Value> = forked.iter().filter(|r| r["phase"] == "offline").collect();
+    assert_eq!(copied.len(), offline.len());
+    let last = forked.last().unwrap();
+    assert!(last["macro_decisions"].as_u64().unwrap() >= 300, "{last}");
+    assert!(last["online_replay"].as_u64().unwrap() <= 200, "{last}");
+    let config = std::fs::read_to_string(fork.join("config.toml")).unwrap();
+    assert!(config.contains("replay_capacity = 200"), "{config}");
+    let source = std::fs::read_to_string(fork.join("source.json")).unwrap();
+    assert!(source.contains("offline_stage_of"), "{source}");
+    assert_eq!(
+        std::fs::read(fork.join("checkpoints/offline/policy.safetensors")).unwrap(),
+        read("offline/policy.safetensors")
+    );
+
     // SAC learns from online data alone: no demos needed once codebooks exist.
     let sac = tmp.path().join("sac");
     let mut cmd = binary("himaq");
@@ -332,4 +360,10 @@ fn iql_learns_offline_first_and_sac_needs_no_demos() {
     let last = lines.last().unwrap();
     assert_eq!(last["human_replay"], 0);
     assert!(last["human_agreement"].is_null());
+    // Only IQL has an offline stage to start new online stages from.
+    let mut cmd = binary("himaq");
+    cmd.args(["train", "--from-offline"]).arg(&sac);
+    let (output, _, stderr) = run(&mut cmd);
+    assert!(!output.status.success());
+    assert!(stderr.contains("no offline-stage checkpoint"), "{stderr}");
 }

@@ -145,6 +145,11 @@ pub struct IqlConfig {
     pub prior_epochs: usize,
     pub prior_batch_size: usize,
     pub prior_learning_rate: f64,
+    /// Online replay capacity in macro transitions during fine-tuning. MAQ's IQL
+    /// keeps one 500,000-transition buffer that also holds the human windows;
+    /// here those are kept apart, so all of it is online. (RLPD's and SAC's
+    /// replay is `train.replay_capacity`: MAQ's RLPD keeps only 10,000.)
+    pub replay_capacity: usize,
 }
 
 impl Default for IqlConfig {
@@ -164,6 +169,7 @@ impl Default for IqlConfig {
             prior_epochs: 100,
             prior_batch_size: 32,
             prior_learning_rate: 1e-3,
+            replay_capacity: 500_000,
         }
     }
 }
@@ -197,6 +203,7 @@ impl IqlConfig {
         )?;
         in_range("iql.prior_epochs", self.prior_epochs, 1, 100_000)?;
         in_range("iql.prior_batch_size", self.prior_batch_size, 1, 1 << 16)?;
-        positive("iql.prior_learning_rate", self.prior_learning_rate)
+        positive("iql.prior_learning_rate", self.prior_learning_rate)?;
+        in_range("iql.replay_capacity", self.replay_capacity, 1, 100_000_000)
     }
 }

@@ -100,6 +100,17 @@ impl RunKind for TrainConfig {
     }
 }
 
+impl TrainConfig {
+    /// Capacity of the learner's online replay: each algorithm's own (MAQ's RLPD
+    /// keeps the last 10,000 macro transitions, its IQL up to 500,000).
+    pub fn online_replay_capacity(&self) -> usize {
+        match self.train.algo {
+            Algorithm::Iql => self.iql.replay_capacity,
+            Algorithm::Rlpd | Algorithm::Sac => self.train.replay_capacity,
+        }
+    }
+}
+
 /// Why a configuration could not be resolved. Each variant names the file or key.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {

@@ -233,7 +233,8 @@ pub struct TrainSection {
     pub eval_episodes: usize,
     /// Uniformly random codes before the policy acts (RLPD's warm-up: 8,000).
     pub warmup_decisions: u64,
-    /// Online replay capacity in macro transitions (MAQ: 10,000).
+    /// Online replay capacity of RLPD and SAC in macro transitions (MAQ's RLPD:
+    /// 10,000); IQL's is `iql.replay_capacity`.
     pub replay_capacity: usize,
     /// Hidden width of the policy (and critic) MLPs.
     pub hidden_dim: usize,

@@ -18,6 +18,24 @@ fn defaults_are_the_papers() {
 }
 
 #[test]
+fn each_algorithm_keeps_its_own_online_replay() {
+    // MAQ's RLPD keeps the last 10,000 macro transitions, its IQL up to 500,000.
+    let mut cfg = TrainConfig::default();
+    assert_eq!(cfg.online_replay_capacity(), 10_000);
+    cfg.train.algo = Algorithm::Sac;
+    assert_eq!(cfg.online_replay_capacity(), 10_000);
+    cfg.train.algo = Algorithm::Iql;
+    assert_eq!(cfg.online_replay_capacity(), 500_000);
+    let cfg: TrainConfig = resolve(
+        None,
+        &["train.algo=iql".into(), "iql.replay_capacity=20000".into()],
+    )
+    .unwrap();
+    assert_eq!(cfg.online_replay_capacity(), 20_000);
+    assert!(resolve::<TrainConfig>(None, &["iql.replay_capacity=0".into()]).is_err());
+}
+
+#[test]
 fn toml_round_trip_is_exact() {
     let mut cfg = TrainConfig::default();
     cfg.data.demos = Some("/data/door.pickle".into());

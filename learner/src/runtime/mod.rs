@@ -103,7 +103,7 @@ pub fn run(
         human,
         resume,
     } = inputs;
-    let mut online = Replay::new(cfg.train.replay_capacity, shape.obs_dim);
+    let mut online = Replay::new(cfg.online_replay_capacity(), shape.obs_dim);
     let checkpoints = run_dir.join("checkpoints");
     let (mut rng, mut st) = start_state(cfg, &checkpoints, algo, &mut online, resume)?;
     // The human half of RLPD's batches, or IQL's offline data, must exist.
@@ -445,11 +445,15 @@ fn offline_stage(
         }
         book.checkpoint_if_due(st, algo, data.online, rng)?;
         if st.offline_updates_done == total {
-            // The end of a long stage: checkpoint, and keep its policy apart for
-            // `himaq eval --checkpoint offline` (online updates change the latest).
+            // The end of a long stage: checkpoint, and keep it apart (online
+            // updates change the latest) for `himaq eval --checkpoint offline`
+            // and for new online stages from it (`himaq train --from-offline`).
             book.save(st, algo, data.online, rng)?;
-            checkpoint::save_offline_policy(&book.checkpoints, algo.policy())?;
-            tracing::info!("offline stage done: its policy is in checkpoints/offline/");
+            checkpoint::save_offline(&book.checkpoints, algo, data.online, st)?;
+            tracing::info!(
+                "offline stage done: its checkpoint and policy are in checkpoints/{}/",
+                checkpoint::OFFLINE_DIR
+            );
         }
     }
     Ok(())
