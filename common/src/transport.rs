@@ -262,6 +262,18 @@ impl WeightsSender {
         sample.send().map_err(|e| ipc_err("send weights")(&e))?;
         Ok(())
     }
+
+    /// Connects the subscribers that arrived since the last send and hands them
+    /// the history, i.e. the current policy. iceoryx2 delivers history only when
+    /// the publisher looks for new subscribers, which it otherwise does only on
+    /// its next send; an IQL actor that starts after the learner's first publish
+    /// (a resumed run on a loaded machine) would wait for weights that the
+    /// learner only sends after transitions that the actor never makes.
+    pub fn connect_new_subscribers(&self) -> Result<(), TransportError> {
+        self.publisher
+            .update_connections()
+            .map_err(|e| ipc_err("update weight subscribers")(&e))
+    }
 }
 
 /// An actor's weight subscriber: keeps only the newest.
@@ -380,3 +392,29 @@ macro_rules! fixed_ports {
 fixed_ports!(ControlSender, ControlReceiver, Control, "control");
 fixed_ports!(HeartbeatSender, HeartbeatReceiver, Heartbeat, "health");
 fixed_ports!(EpisodeSender, EpisodeReceiver, EpisodeSummary, "episodes");
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_late_weight_subscriber_gets_the_current_policy() {
+        let node = node("weights-test").unwrap();
+        let run_id = format!("test{}", std::process::id());
+        let shape = RunShape {
+            actors: 1,
+            obs_dim: 3,
+            horizon: 2,
+            act_dim: 2,
+            policy_params: 4,
+        };
+        let sender = WeightsSender::new(&node, &run_id, &shape).unwrap();
+        sender.send(7, &[1.0, 2.0, 3.0, 4.0]).unwrap();
+        // Subscribes after the only send, as an actor that starts late does.
+        let mut late = WeightsReceiver::new(&node, &run_id, &shape).unwrap();
+        sender.connect_new_subscribers().unwrap();
+        let weights = late.try_latest().unwrap().expect("the history reached it");
+        assert_eq!(weights.version, 7);
+        assert_eq!(weights.params, [1.0, 2.0, 3.0, 4.0]);
+    }
+}

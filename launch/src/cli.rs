@@ -243,7 +243,8 @@ pub struct TrainArgs {
     #[arg(long)]
     pub steps: Option<u64>,
     /// Continue a stopped run from its checkpoint: same folder, same configuration
-    /// (only --steps may change it), no transition, update or episode counted twice.
+    /// (--steps, --actors and --set may change it), no transition, update or
+    /// episode counted twice.
     #[arg(long, conflicts_with_all = ["task", "algo", "levels", "seed", "pretrained", "out", "demos"])]
     pub resume: Option<PathBuf>,
     /// Start a new run (into --out, or runs/) whose online stage begins from the

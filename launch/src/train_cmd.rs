@@ -71,7 +71,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     Ok(code)
 }
 
-/// `himaq train --resume RUN [--steps N]`: the run's own configuration, the
+/// `himaq train --resume RUN [--steps N] [--actors N]`: the run's own configuration, the
 /// learner restored from `checkpoints/resume`, actors numbering episodes past
 /// every earlier one.
 fn resume(args: &TrainArgs, dir: &Path) -> anyhow::Result<ExitCode> {
@@ -82,10 +82,7 @@ fn resume(args: &TrainArgs, dir: &Path) -> anyhow::Result<ExitCode> {
         dir.display(),
         file.display()
     );
-    let mut overrides: Vec<String> = args.config.set.clone();
-    if let Some(steps) = args.steps {
-        overrides.push(format!("train.macro_decisions={steps}"));
-    }
+    let overrides = changes_to_a_run(args);
     let cfg: TrainConfig = config::resolve(Some(&file), &overrides)?;
     let state = checkpoint::load_state(&dir.join("checkpoints"))?;
     let done = state.counters.macro_decisions;
@@ -122,13 +119,7 @@ fn from_offline(args: &TrainArgs, source: &Path) -> anyhow::Result<ExitCode> {
         source.display(),
         offline.display()
     );
-    let mut overrides: Vec<String> = args.config.set.clone();
-    if let Some(steps) = args.steps {
-        overrides.push(format!("train.macro_decisions={steps}"));
-    }
-    if let Some(actors) = args.actors {
-        overrides.push(format!("runtime.actors={actors}"));
-    }
+    let overrides = changes_to_a_run(args);
     let mut cfg: TrainConfig = config::resolve(Some(&source.join("config.toml")), &overrides)?;
     let name = run_dir::default_name(
         cfg.run.task.name(),
@@ -163,6 +154,19 @@ fn from_offline(args: &TrainArgs, source: &Path) -> anyhow::Result<ExitCode> {
     let code = crate::supervisor::supervise(&cfg, &dir, Some(state.next_generation))?;
     println!("{}", dir.display());
     Ok(code)
+}
+
+/// What may change an existing run's configuration (`--resume`,
+/// `--from-offline`): `--set`, then `--steps` and `--actors`.
+fn changes_to_a_run(args: &TrainArgs) -> Vec<String> {
+    let mut overrides = args.config.set.clone();
+    if let Some(steps) = args.steps {
+        overrides.push(format!("train.macro_decisions={steps}"));
+    }
+    if let Some(actors) = args.actors {
+        overrides.push(format!("runtime.actors={actors}"));
+    }
+    overrides
 }
 
 /// Copies the plain files of one folder into another (created).

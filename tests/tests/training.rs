@@ -109,14 +109,24 @@ fn rlpd_learns_evaluates_stops_and_resumes() {
         assert!(out.join("plots").join(plot).is_file(), "{plot} missing");
     }
 
-    // Resume to a larger budget: everything continues from the checkpoint.
+    // Resume to a larger budget with one actor fewer: everything continues from
+    // the checkpoint, and the run's configuration records the change.
     let before = st["counters"].clone();
     let log = train(
-        &["--resume", out.to_str().unwrap(), "--steps", "3500"],
+        &[
+            "--resume",
+            out.to_str().unwrap(),
+            "--steps",
+            "3500",
+            "--actors",
+            "1",
+        ],
         &[],
         None,
     );
     assert!(log.contains("resumed at"), "{log}");
+    let config = std::fs::read_to_string(out.join("config.toml")).unwrap();
+    assert!(config.contains("actors = 1"), "{config}");
     let after = state(&out);
     for key in ["macro_decisions", "updates", "episodes", "env_steps"] {
         assert!(

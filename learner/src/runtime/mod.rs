@@ -149,6 +149,7 @@ pub fn run(
         Ok(())
     };
     let mut round: Option<Round> = None;
+    let mut last_connect = Instant::now();
     let mut interval = Interval::new(&st.counters);
     let mut starved = false;
     loop {
@@ -275,6 +276,11 @@ pub fn run(
         }
         book.checkpoint_if_due(&mut st, algo, &online, &rng)?;
         if got == 0 {
+            // Idle: an actor that connected after the last publish gets the policy.
+            if published && last_connect.elapsed() >= Duration::from_millis(20) {
+                weights.connect_new_subscribers()?;
+                last_connect = Instant::now();
+            }
             std::thread::sleep(Duration::from_micros(200));
         }
     }
