@@ -27,8 +27,8 @@ pub fn read_metrics(run_dir: &Path) -> std::io::Result<Vec<Value>> {
         .collect())
 }
 
-/// Writes `plots/{return,success,losses,values}.svg`: episodes against macro
-/// decisions; losses and values against gradient updates, which also count IQL's
+/// Writes `plots/{return,success,losses,policy,values}.svg`: episodes against macro
+/// decisions; losses, the policy's entropy and values against gradient updates, which also count IQL's
 /// offline stage (no decisions yet).
 pub fn write(run_dir: &Path) -> std::io::Result<()> {
     let records = read_metrics(run_dir)?;
@@ -91,6 +91,23 @@ pub fn write(run_dir: &Path) -> std::io::Result<()> {
                     .filter(|s| !s.points.is_empty())
                     .collect(),
                 log_y: true,
+            },
+        ),
+        (
+            // A policy that stops exploring (entropy near 0) learns little online.
+            "policy.svg",
+            LinePlot {
+                title: "Policy entropy on the batch (nats); IQL: share of advantage weights at the clamp".into(),
+                x_label: "gradient updates".into(),
+                y_label: "entropy / share".into(),
+                series: vec![
+                    per_update("entropy", "entropy"),
+                    per_update("weights at the clamp", "advantage_weight_clamped"),
+                ]
+                .into_iter()
+                .filter(|s| !s.points.is_empty())
+                .collect(),
+                log_y: false,
             },
         ),
         (

@@ -105,7 +105,13 @@ fn rlpd_learns_evaluates_stops_and_resumes() {
         online.iter().all(|r| r["human_q_max"].is_f64()),
         "no Q on the human windows: {latest}"
     );
-    for plot in ["return.svg", "success.svg", "losses.svg", "values.svg"] {
+    for plot in [
+        "return.svg",
+        "success.svg",
+        "losses.svg",
+        "policy.svg",
+        "values.svg",
+    ] {
         assert!(out.join("plots").join(plot).is_file(), "{plot} missing");
     }
 
@@ -283,6 +289,22 @@ fn iql_learns_offline_first_and_sac_needs_no_demos() {
     }
     assert!(log.contains("Q on human windows"), "{log}");
     assert!(iql.join("plots/values.svg").is_file());
+    assert!(iql.join("plots/policy.svg").is_file());
+    let updated: Vec<&&Value> = offline
+        .iter()
+        .filter(|r| r["policy_loss"].is_f64())
+        .collect();
+    assert!(!updated.is_empty());
+    for r in updated {
+        let (entropy, clamped) = (
+            r["entropy"].as_f64(),
+            r["advantage_weight_clamped"].as_f64(),
+        );
+        assert!(
+            matches!((entropy, clamped), (Some(e), Some(c)) if e >= 0.0 && (0.0..=1.0).contains(&c)),
+            "IQL's lines carry the policy's entropy and the clamped share: {r}"
+        );
+    }
     let kl: Vec<f64> = offline
         .iter()
         .filter_map(|r| r["prior_kl"].as_f64())

@@ -225,12 +225,18 @@ impl Iql {
                 .squeeze_dim(1);
             let awr_loss = -(&weights_there * log_prob).mean(Kind::Float);
             let kl = prior_log_probs.map(|prior| kl_from_prior(&prior, &log_probs));
+            // How much the policy still explores: its actors sample from it.
+            let entropy = tch::no_grad(|| {
+                -(log_probs.exp() * &log_probs)
+                    .sum_dim_intlist(1, false, Kind::Float)
+                    .mean(Kind::Float)
+            });
             let policy_loss = match &kl {
                 Some(kl) => &awr_loss + kl * kl_coefficient,
                 None => awr_loss.shallow_clone(),
             };
             policy_opt.backward_step_clip(&policy_loss, clip);
-            (awr_loss, kl)
+            (awr_loss, kl, entropy)
         };
         let value_and_critic_steps = || {
             let diff = &target_q - &v;
@@ -261,8 +267,14 @@ impl Iql {
             );
             (value_loss, critic_loss, q)
         };
-        let ((value_loss, critic_loss, q), (policy_loss, kl)) =
+        let ((value_loss, critic_loss, q), (policy_loss, kl, entropy)) =
             join(self.parallel, value_and_critic_steps, policy_step);
+        // Unscaled macro rewards make most weights 0 or the clamp: the policy step
+        // is then imitation of the codes above V, nothing finer.
+        let clamped = weights
+            .ge(self.cfg.max_weight)
+            .to_kind(Kind::Float)
+            .mean(Kind::Float);
         self.updates += 1;
         let mut stats = vec![
             ("value_loss", value_loss.double_value(&[])),
@@ -273,6 +285,8 @@ impl Iql {
                 "advantage_weight_mean",
                 weights.mean(Kind::Float).double_value(&[]),
             ),
+            ("advantage_weight_clamped", clamped.double_value(&[])),
+            ("entropy", entropy.double_value(&[])),
         ];
         if let Some(kl) = kl {
             stats.push(("prior_kl", kl.double_value(&[])));

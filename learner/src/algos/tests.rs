@@ -269,7 +269,7 @@ fn probability(policy: &PolicyNet, state: &[f32; 2], code: i64) -> f64 {
 #[test]
 fn the_behaviour_prior_holds_iqls_policy_back() {
     let _guard = crate::torch_rng_lock();
-    let run = |coefficient: f64| -> (f64, Option<f64>) {
+    let run = |coefficient: f64| -> (f64, Option<f64>, f64, f64) {
         let mut rng = ChaCha8Rng::seed_from_u64(6);
         let human = random_data(512, &mut rng);
         let empty = Replay::new(1, 2);
@@ -285,10 +285,21 @@ fn the_behaviour_prior_holds_iqls_policy_back() {
         (
             probability(iql.policy(), &B, 2),
             stats.get("prior_kl").copied(),
+            stats["entropy"],
+            stats["advantage_weight_clamped"],
         )
     };
-    let (plain, no_kl) = run(0.0);
-    let (held, kl) = run(20.0);
+    let (plain, no_kl, plain_entropy, plain_clamped) = run(0.0);
+    let (held, kl, held_entropy, held_clamped) = run(20.0);
+    // The batch figures the metrics file gets: the prior keeps the policy from
+    // becoming deterministic; a share is a share.
+    assert!(
+        0.0 < plain_entropy && plain_entropy < held_entropy && held_entropy <= 4f64.ln() + 1e-6,
+        "policy entropy: plain {plain_entropy}, with the prior {held_entropy}"
+    );
+    for share in [plain_clamped, held_clamped] {
+        assert!((0.0..=1.0).contains(&share), "clamped share {share}");
+    }
     assert_eq!(no_kl, None, "no prior, no KL figure");
     let kl = kl.expect("the prior was fitted at the first update");
     assert!(kl.is_finite() && kl > 0.0, "KL {kl}");
