@@ -27,9 +27,9 @@ pub fn read_metrics(run_dir: &Path) -> std::io::Result<Vec<Value>> {
         .collect())
 }
 
-/// Writes `plots/{return,success,losses,policy,values}.svg`: episodes against macro
-/// decisions; losses, the policy's entropy and values against gradient updates, which also count IQL's
-/// offline stage (no decisions yet).
+/// Writes `plots/{return,success,losses,policy,values}.svg`: episodes against
+/// macro decisions; losses, the policy's entropy and values against gradient
+/// updates, which also count IQL's offline stage (no decisions yet).
 pub fn write(run_dir: &Path) -> std::io::Result<()> {
     let records = read_metrics(run_dir)?;
     let dir = run_dir.join("plots");
