@@ -2,6 +2,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use himaq_common::config::{self, PretrainConfig};
@@ -51,11 +52,11 @@ pub fn pretrain_into(cfg: &PretrainConfig) -> anyhow::Result<PathBuf> {
             .expect("template")
             .progress_chars("=> "),
     );
+    let mut epoch_lines = EpochLines::new(&progress, cfg.log.interval_s, cfg.codebook.epochs);
     let mut history: Vec<EpochReport> = Vec::new();
     let mut write_error = None;
     let trained = pretrain::pretrain(cfg, &loaded, device, |report| {
-        progress.set_position(report.epoch as u64);
-        progress.set_message(format!(
+        let summary = format!(
             "recon {:.4} test {:.4} ppl {:.1}{}",
             report.train_recon_mse,
             report.test_recon_mse,
@@ -64,7 +65,10 @@ pub fn pretrain_into(cfg: &PretrainConfig) -> anyhow::Result<PathBuf> {
                 .level2
                 .as_ref()
                 .map_or(String::new(), |l2| format!("/{:.1}", l2.perplexity))
-        ));
+        );
+        epoch_lines.epoch_done(report.epoch, &summary);
+        progress.set_position(report.epoch as u64);
+        progress.set_message(summary);
         if let Err(err) = metrics.write(&serde_json::to_value(report).expect("report serialises")) {
             write_error.get_or_insert(err);
         }
@@ -98,6 +102,44 @@ pub fn pretrain_into(cfg: &PretrainConfig) -> anyhow::Result<PathBuf> {
         ))
     );
     Ok(dir)
+}
+
+/// Progress as log lines when the bar cannot be drawn (stderr is a file or a
+/// pipe, as under `nohup` or a batch system): the first and last epochs and at
+/// most one in between per log interval, so a log shows pretraining moving.
+struct EpochLines {
+    enabled: bool,
+    interval: Duration,
+    epochs: usize,
+    started: Instant,
+    last_line: Option<Instant>,
+}
+
+impl EpochLines {
+    fn new(progress: &ProgressBar, interval_s: f64, epochs: usize) -> Self {
+        Self {
+            enabled: progress.is_hidden(),
+            interval: Duration::from_secs_f64(interval_s),
+            epochs,
+            started: Instant::now(),
+            last_line: None,
+        }
+    }
+
+    fn epoch_done(&mut self, epoch: usize, summary: &str) {
+        let due = self
+            .last_line
+            .is_none_or(|at| at.elapsed() >= self.interval);
+        if !self.enabled || !(due || epoch == self.epochs) {
+            return;
+        }
+        self.last_line = Some(Instant::now());
+        tracing::info!(
+            "pretraining epoch {epoch}/{} | {summary} | {:.0} s",
+            self.epochs,
+            self.started.elapsed().as_secs_f64()
+        );
+    }
 }
 
 fn write_plots(dir: &Path, history: &[EpochReport]) -> std::io::Result<()> {

@@ -51,6 +51,17 @@ pub fn door_demos() -> Option<PathBuf> {
 /// `himaq pretrain` on door with small networks (32 hidden, 16 latent, float32):
 /// enough to check pipelines, not to learn codebooks. Returns its stdout.
 pub fn pretrain_small(demos: &Path, out: &Path, levels: u8, seed: u64, epochs: usize) -> String {
+    pretrain_small_logged(demos, out, levels, seed, epochs).0
+}
+
+/// [`pretrain_small`], also returning its stderr (the log).
+pub fn pretrain_small_logged(
+    demos: &Path,
+    out: &Path,
+    levels: u8,
+    seed: u64,
+    epochs: usize,
+) -> (String, String) {
     let (output, stdout, stderr) = run(binary("himaq")
         .args([
             "pretrain",
@@ -74,5 +85,5 @@ pub fn pretrain_small(demos: &Path, out: &Path, levels: u8, seed: u64, epochs: u
             "codebook.precision=float32",
         ]));
     assert!(output.status.success(), "{stderr}");
-    stdout
+    (stdout, stderr)
 }

@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use himaq_tests::{binary, door_demos, pretrain_small, run};
+use himaq_tests::{binary, door_demos, pretrain_small, pretrain_small_logged, run};
 
 fn pretrain(demos: &Path, out: &Path, levels: u8, seed: u64) -> String {
     pretrain_small(demos, out, levels, seed, 6)
@@ -14,10 +14,16 @@ fn pretrain_writes_a_complete_run_folder() {
     let Some(demos) = door_demos() else { return };
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("run");
-    assert_eq!(
-        pretrain(&demos, &out, 2, 1).trim(),
-        out.display().to_string()
-    );
+    let (stdout, log) = pretrain_small_logged(&demos, &out, 2, 1, 6);
+    assert_eq!(stdout.trim(), out.display().to_string());
+    // stderr is a pipe here, so the bar is hidden and progress comes as log lines:
+    // the first and the last epoch at least.
+    for epoch in ["epoch 1/6", "epoch 6/6"] {
+        assert!(
+            log.contains(&format!("pretraining {epoch} | recon ")),
+            "{log}"
+        );
+    }
     for file in [
         "config.toml",
         "metrics.jsonl",
