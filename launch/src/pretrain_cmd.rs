@@ -108,20 +108,18 @@ pub fn pretrain_into(cfg: &PretrainConfig) -> anyhow::Result<PathBuf> {
 /// pipe, as under `nohup` or a batch system): the first and last epochs and at
 /// most one in between per log interval, so a log shows pretraining moving.
 struct EpochLines {
-    enabled: bool,
+    progress: ProgressBar,
     interval: Duration,
     epochs: usize,
-    started: Instant,
     last_line: Option<Instant>,
 }
 
 impl EpochLines {
     fn new(progress: &ProgressBar, interval_s: f64, epochs: usize) -> Self {
         Self {
-            enabled: progress.is_hidden(),
+            progress: progress.clone(),
             interval: Duration::from_secs_f64(interval_s),
             epochs,
-            started: Instant::now(),
             last_line: None,
         }
     }
@@ -130,14 +128,14 @@ impl EpochLines {
         let due = self
             .last_line
             .is_none_or(|at| at.elapsed() >= self.interval);
-        if !self.enabled || !(due || epoch == self.epochs) {
+        if !self.progress.is_hidden() || !(due || epoch == self.epochs) {
             return;
         }
         self.last_line = Some(Instant::now());
         tracing::info!(
             "pretraining epoch {epoch}/{} | {summary} | {:.0} s",
             self.epochs,
-            self.started.elapsed().as_secs_f64()
+            self.progress.elapsed().as_secs_f64()
         );
     }
 }
