@@ -162,19 +162,15 @@ train_to_budget() { # agent seed
     exit 130
   fi
   # Evaluate when the checkpoint is newer than the last complete evaluation (the
-  # stamp is touched last). The latest policy first, kept as eval/latest.*; IQL's
-  # offline-stage policy, as eval/offline.*; then the best, left in eval/eval.*
-  # for the report.
+  # stamp is touched last): the latest policy (himaq eval writes eval/latest.*),
+  # IQL's offline-stage policy (eval/offline.*) and the best (eval/eval.*, which
+  # the report reads).
   local stamp=$dir/eval/protocol.done
   if [ "$dry_run" = 1 ] || [ "$dir/checkpoints/resume/state.json" -nt "$stamp" ]; then
     say "$agent, seed $seed: evaluating"
     run "$himaq" eval "$dir" --episodes "$episodes" --checkpoint latest
-    run cp "$dir/eval/eval.json" "$dir/eval/latest.json"
-    run cp "$dir/eval/eval.md" "$dir/eval/latest.md"
     if [ -f "$dir/checkpoints/offline/policy.safetensors" ]; then
       run "$himaq" eval "$dir" --episodes "$episodes" --checkpoint offline
-      run cp "$dir/eval/eval.json" "$dir/eval/offline.json"
-      run cp "$dir/eval/eval.md" "$dir/eval/offline.md"
     fi
     run "$himaq" eval "$dir" --episodes "$episodes"
     run touch "$stamp"

@@ -175,7 +175,8 @@ pub struct EvalArgs {
     /// Episodes of uniformly random primitive actions for D_random.
     #[arg(long, default_value_t = 100)]
     pub random_episodes: usize,
-    /// Which policy: the best by evaluation success (default), or the latest.
+    /// Which policy: the best by evaluation success (default, results in
+    /// eval/eval.*), the latest (eval/latest.*) or IQL's offline one (eval/offline.*).
     #[arg(long, value_enum, default_value_t = CheckpointChoice::Best)]
     pub checkpoint: CheckpointChoice,
     /// Threads for rollouts and distances (default: one per core).

@@ -4,7 +4,8 @@
 //! D_random (uniformly random primitive actions) and D_human (the train-split
 //! demos against the test split). The two references are computed once per run
 //! and cached in `<run>/eval/reference.json`; results go to `<run>/eval/eval.json`
-//! and `eval.md`.
+//! and `eval.md` (the latest policy's to `latest.*`, IQL's offline one's to
+//! `offline.*`).
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -169,12 +170,12 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         "reference": { "random": references.random, "human": references.human, "random_episodes": args.random_episodes, "random_success_d4rl": references.random_success_d4rl },
         "test_episodes": test_eps, "seed_rule": "episode i resets with derive_seed(run seed, \"eval\", i), the same seeds as the training run's evaluation rounds",
     });
-    himaq_common::run_dir::write_atomically(
-        &eval_dir.join("eval.json"),
-        serde_json::to_string_pretty(&result)?,
-    )?;
+    let stem = results_stem(args.checkpoint);
+    let json_path = eval_dir.join(format!("{stem}.json"));
+    himaq_common::run_dir::write_atomically(&json_path, serde_json::to_string_pretty(&result)?)?;
     let table = markdown(&result);
-    himaq_common::run_dir::write_atomically(&eval_dir.join("eval.md"), &table)?;
+    himaq_common::run_dir::write_atomically(&eval_dir.join(format!("{stem}.md")), &table)?;
+    tracing::info!("results in {} and {stem}.md", json_path.display());
     if args.json {
         println!("{result}");
     } else {
@@ -224,6 +225,18 @@ fn markdown(r: &serde_json::Value) -> String {
 
 /// The policy file: `checkpoints/best/` when asked and present, else the latest;
 /// or the offline stage's, which must exist when asked for.
+/// The file name (without extension) of a choice's results in `<run>/eval/`: the
+/// best policy's are `eval.*`, the interface's name that `himaq report` reads, and
+/// each other choice has its own, so evaluating the latest policy after the best
+/// one overwrites nothing.
+fn results_stem(choice: CheckpointChoice) -> &'static str {
+    match choice {
+        CheckpointChoice::Best => "eval",
+        CheckpointChoice::Latest => "latest",
+        CheckpointChoice::Offline => "offline",
+    }
+}
+
 fn checkpoint(run_dir: &Path, choice: CheckpointChoice) -> anyhow::Result<(PathBuf, &'static str)> {
     let best = run_dir.join("checkpoints/best/policy.safetensors");
     let latest = run_dir.join("checkpoints/policy.safetensors");

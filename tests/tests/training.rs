@@ -213,6 +213,16 @@ fn rlpd_learns_evaluates_stops_and_resumes() {
         fast["dtw_s"]["raw"].as_f64() >= e["dtw_s"]["raw"].as_f64().map(|v| v - 1e-9),
         "fastdtw >= exact"
     );
+    // The latest policy's results go beside the best one's, not over them.
+    let (latest, _) = eval(&["--checkpoint", "latest"]);
+    assert_eq!(latest["checkpoint"], "latest");
+    let saved = |name: &str| -> Value {
+        serde_json::from_str(&std::fs::read_to_string(out.join("eval").join(name)).unwrap())
+            .unwrap()
+    };
+    assert_eq!(saved("latest.json")["checkpoint"], "latest");
+    assert_eq!(saved("eval.json")["checkpoint"], "best");
+    assert!(out.join("eval/latest.md").is_file());
 
     // The report over the (one-seed) run.
     let report = tmp.path().join("report");
