@@ -223,8 +223,6 @@ fn markdown(r: &serde_json::Value) -> String {
     out
 }
 
-/// The policy file: `checkpoints/best/` when asked and present, else the latest;
-/// or the offline stage's, which must exist when asked for.
 /// The file name (without extension) of a choice's results in `<run>/eval/`: the
 /// best policy's are `eval.*`, the interface's name that `himaq report` reads, and
 /// each other choice has its own, so evaluating the latest policy after the best
@@ -237,6 +235,8 @@ fn results_stem(choice: CheckpointChoice) -> &'static str {
     }
 }
 
+/// The policy file: `checkpoints/best/` when asked and present, else the latest;
+/// or the offline stage's, which must exist when asked for.
 fn checkpoint(run_dir: &Path, choice: CheckpointChoice) -> anyhow::Result<(PathBuf, &'static str)> {
     let best = run_dir.join("checkpoints/best/policy.safetensors");
     let latest = run_dir.join("checkpoints/policy.safetensors");
