@@ -180,8 +180,10 @@ train_to_budget() { # agent seed
 
 # The report over every run of the batch evaluated so far (by this call or an
 # earlier one), so that a stopped batch has one.
+reported=0
 report() {
   local evaluated=() seed agent
+  reported=1
   for seed in $seeds; do
     for agent in $agents; do
       if [ "$dry_run" = 1 ] || [ -f "$out/$agent-s$seed/eval/protocol.done" ]; then
@@ -200,4 +202,6 @@ for seed in $seeds; do
     train_to_budget "$agent" "$seed"
   done
 done
-report
+# A call that evaluated something has reported after its last evaluation, over
+# every run evaluated so far; only a call with nothing to evaluate reports here.
+[ "$reported" = 1 ] || report

@@ -93,6 +93,11 @@ fn protocol_trains_evaluates_reports_and_resumes() {
     );
     let report = std::fs::read_to_string(out.join("report/report.md")).unwrap();
     assert!(report.contains("| HiMAQ+RLPD | door | 1 |"), "{report}");
+    assert_eq!(
+        stderr.matches("report over").count(),
+        1,
+        "one report after the last evaluation, none repeated: {stderr}"
+    );
 
     // Again with the same budget: nothing to train or evaluate, only the report.
     let (output, _, stderr) = run(&mut protocol(&out, &demos, &with_budget("600")));
