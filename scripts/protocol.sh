@@ -15,9 +15,14 @@
 #   --seeds "S ..."   "1 10 100" (the paper's)
 #   --agents "A ..."  "himaq-rlpd maq-rlpd himaq-sac himaq-iql"; an agent is
 #                     himaq|maq (2 or 1 codebook levels) - rlpd|sac|iql
+#   --protocol P      paper (MAQ's code, the default) or ours (docs/protocol.md)
 #   --steps N         macro decisions per run, 1000000 (MAQ's count)
 #   --episodes N      evaluation episodes per policy, 100 (MAQ's)
 #   --out DIR         runs/protocol-<task>
+#   --codebooks DIR   where the codebooks are kept and looked for, <out>/pretrain
+#                     (batches that share codebooks name the same folder)
+#   --pretrain-set K=V  a configuration override of the codebook pretraining
+#                     (repeatable; give such codebooks a --codebooks of their own)
 #   --dry-run         print the commands that would run, run none
 # Flags after `--` go to every new `himaq train`, e.g.
 #   scripts/protocol.sh --seeds "1 10" -- --set sac.critic_layer_norm=true --actors 2
@@ -34,6 +39,9 @@ agents="himaq-rlpd maq-rlpd himaq-sac himaq-iql"
 steps=1000000
 episodes=100
 out=
+codebooks_root=
+protocol=paper
+pretrain_flags=()
 dry_run=0
 train_flags=()
 while [ $# -gt 0 ]; do
@@ -44,13 +52,21 @@ while [ $# -gt 0 ]; do
     --steps) steps=$2; shift 2 ;;
     --episodes) episodes=$2; shift 2 ;;
     --out) out=$2; shift 2 ;;
+    --protocol) protocol=$2; shift 2 ;;
+    --codebooks) codebooks_root=$2; shift 2 ;;
+    --pretrain-set) pretrain_flags+=(--set "$2"); shift 2 ;;
     --dry-run) dry_run=1; shift ;;
     --) shift; train_flags=("$@"); break ;;
-    -h|--help) sed -n '2,27p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,32p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "protocol.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
   esac
 done
 out=${out:-runs/protocol-$task}
+codebooks_root=${codebooks_root:-$out/pretrain}
+case "$protocol" in
+  paper|ours) ;;
+  *) echo "protocol.sh: --protocol is paper or ours, not '$protocol'" >&2; exit 2 ;;
+esac
 case "$steps$episodes" in
   *[!0-9]*) echo "protocol.sh: --steps and --episodes take whole numbers" >&2; exit 2 ;;
 esac
@@ -117,11 +133,13 @@ done
 # interrupt there would not stop this script).
 declare -A pretrained_here=()
 pretrain_codebooks() {
-  codebooks=$out/pretrain/$task-l$1-s$2
+  codebooks=$codebooks_root/$task-l$1-s$2
+  [ "$protocol" = paper ] || codebooks=$codebooks-$protocol
   if [ ! -f "$codebooks/checkpoints/codebook.json" ] && [ -z "${pretrained_here[$codebooks]:-}" ]; then
     if [ -e "$codebooks" ]; then move_aside "$codebooks"; fi
     say "pretraining $task codebooks, $1 level(s), seed $2"
-    run "$himaq" pretrain --task "$task" --levels "$1" --seed "$2" --out "$codebooks"
+    run "$himaq" pretrain --task "$task" --levels "$1" --seed "$2" --protocol "$protocol" \
+      --out "$codebooks" "${pretrain_flags[@]}"
     pretrained_here[$codebooks]=1
     if [ "$dry_run" = 0 ] && [ ! -f "$codebooks/checkpoints/codebook.json" ]; then
       echo "protocol.sh: pretraining stopped before writing $codebooks/checkpoints/codebook.json" >&2
@@ -149,7 +167,7 @@ train_to_budget() { # agent seed
   if [ ! -f "$dir/config.toml" ]; then
     say "$agent, seed $seed: new run"
     run "$himaq" train --task "$task" --algo "$algo" --seed "$seed" --steps "$steps" \
-      --out "$dir" "${flags[@]}" "${train_flags[@]}"
+      --protocol "$protocol" --out "$dir" "${flags[@]}" "${train_flags[@]}"
   elif [ "$(decisions_done "$dir")" -lt "$steps" ]; then
     say "$agent, seed $seed: resuming at $(decisions_done "$dir") of $steps decisions"
     run "$himaq" train --resume "$dir" --steps "$steps"

@@ -11,19 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::env::{AdroitEnv, EnvError, EpisodeEnd};
 use crate::rollout::{self, decode_macro, Rollout};
 
-/// A reproducible 64-bit seed from parts (SplitMix64 over each).
-pub fn derive_seed(parts: &[u64]) -> u64 {
-    let mut state: u64 = 0x9e37_79b9_7f4a_7c15;
-    for &p in parts {
-        state ^= p;
-        state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        state = z ^ (z >> 31);
-    }
-    state
-}
+pub use himaq_common::seeds::derive_seed;
 
 pub struct MacroActor {
     pub actor_id: u32,

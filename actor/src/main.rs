@@ -10,7 +10,6 @@ use clap::Parser;
 use himaq_actor::assets;
 use himaq_actor::env::AdroitEnv;
 use himaq_actor::macro_actor::MacroActor;
-use himaq_actor::rollout;
 use himaq_common::codebook::MacroVqVae;
 use himaq_common::config::{Algorithm, TrainConfig};
 use himaq_common::messages::{Control, Heartbeat};
@@ -84,6 +83,7 @@ fn run(args: &Args, cfg: &TrainConfig, stop: &Arc<AtomicBool>) -> anyhow::Result
     );
 
     let (mut paused, mut evaluate_left, mut evaluated) = (false, 0u64, 0u64);
+    let mut evaluation_seeds = 0u64;
     let launcher = himaq_common::run_dir::ParentWatch::new();
     // Evaluation episodes run on their own env, so the training episode in
     // progress goes on untouched afterwards.
@@ -105,6 +105,7 @@ fn run(args: &Args, cfg: &TrainConfig, stop: &Arc<AtomicBool>) -> anyhow::Result
                 Control::EVALUATE => {
                     evaluate_left = command.argument;
                     evaluated = 0;
+                    evaluation_seeds = command.first_seed;
                 }
                 _ => tracing::warn!("unknown control command {}", command.command),
             }
@@ -134,10 +135,10 @@ fn run(args: &Args, cfg: &TrainConfig, stop: &Arc<AtomicBool>) -> anyhow::Result
             }
         }
         if evaluate_left > 0 {
-            // Episode i of a round goes to actor i mod actors: the same seeds
-            // every round, split across the actors.
+            // Episode i of a round goes to actor i mod actors and resets with
+            // the round's first seed + i.
             let index = evaluated * actors + u64::from(args.actor_id);
-            let seed = rollout::evaluation_seed(cfg.run.seed, index);
+            let seed = evaluation_seeds.wrapping_add(index);
             let episode = actor.evaluate(&mut evaluation_env, seed)?;
             episodes.send(episode.summary(args.actor_id, index, actor.policy_version))?;
             evaluated += 1;

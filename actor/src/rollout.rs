@@ -10,7 +10,6 @@ use rand::Rng;
 use tch::{Kind, Tensor};
 
 use crate::env::{AdroitEnv, EnvError, EpisodeEnd};
-use crate::macro_actor::derive_seed;
 
 /// The H primitive actions (H x act_dim, row-major) a code decodes into at `state`.
 pub fn decode_macro(codebook: &MacroVqVae, state: &[f64], code: usize) -> Vec<f64> {
@@ -54,13 +53,6 @@ impl Rollout {
             policy_version,
         }
     }
-}
-
-/// The seed of evaluation episode `index` of a run: the same episodes in every
-/// evaluation round and in `himaq eval`, apart from the training episodes' seeds.
-pub fn evaluation_seed(run_seed: u64, index: u64) -> u64 {
-    const EVALUATION_STREAM: u64 = 0x6576_616c; // "eval"
-    derive_seed(&[run_seed, EVALUATION_STREAM, index])
 }
 
 /// Runs one episode from `reset(seed)` to its end.

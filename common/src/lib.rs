@@ -12,6 +12,7 @@
 //! - [`policy`]: the policy over codes and its flat parameters;
 //! - [`plot`]: SVG line plots for run folders;
 //! - [`run_dir`]: run folders and their metrics log;
+//! - [`seeds`]: reproducible seeds and evaluation episodes' seed ranges;
 //! - [`reference`]: the Python reference implementations tests compare against.
 
 pub mod codebook;
@@ -25,6 +26,7 @@ pub mod plot;
 pub mod policy;
 pub mod reference;
 pub mod run_dir;
+pub mod seeds;
 pub mod task;
 pub mod torch_runtime;
 pub mod transport;

@@ -49,7 +49,8 @@ pub enum DecodeError {
 pub struct TransitionFlags {
     /// A true terminal: do not bootstrap.
     pub terminal: bool,
-    /// The episode hit its time limit here: bootstrap through it.
+    /// The episode hit its time limit here (whether targets bootstrap through it
+    /// is the learner's `train.time_limit`).
     pub time_limit: bool,
     /// The simulation went unstable: the transition is not to be learnt from.
     pub unstable: bool,
@@ -275,6 +276,9 @@ pub struct Control {
     pub target: u32,
     /// Episodes, for `EVALUATE`.
     pub argument: u64,
+    /// For `EVALUATE`: episode i of the round (over all actors) resets with seed
+    /// `first_seed + i` (see `himaq_common::seeds`).
+    pub first_seed: u64,
     /// Non-zero asks each actor it applies to to confirm it in its heartbeats
     /// (`Heartbeat::applied_control`): a sample from a publisher that has gone
     /// is not delivered, so `himaq control` keeps its publisher until then.

@@ -215,6 +215,7 @@ fn scaling(actors: usize, seconds: f64, learner: bool) -> anyhow::Result<(f64, f
                 cfg.rlpd.human_fraction,
                 cfg.train.gamma,
                 PolicyNet::new(39, 64, 256, Device::Cpu),
+                cfg.run.init,
                 Device::Cpu,
             );
             let mut replay = Replay::new(10_000, 39);
@@ -233,11 +234,14 @@ fn scaling(actors: usize, seconds: f64, learner: bool) -> anyhow::Result<(f64, f
                 actions: vec![0.0; 9 * 28],
             };
             for code in 0..1000 {
-                replay.push(&Transition {
-                    code: code % 64,
-                    reward: f64::from(code % 7),
-                    ..t.clone()
-                });
+                replay.push(
+                    &Transition {
+                        code: code % 64,
+                        reward: f64::from(code % 7),
+                        ..t.clone()
+                    },
+                    cfg.train.time_limit,
+                );
             }
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
             start_line.wait();

@@ -58,7 +58,7 @@ pub enum Command {
     Demos(DemosCommand),
     /// The main job: online RL over the codebook's codes with actor processes and a learner.
     #[command(
-        after_help = "Examples:\n  himaq train                                   # HiMAQ+RLPD on door, one actor per core\n  himaq train --actors 2 --steps 20000 --pretrained runs/door-pretrain-l2-s1-...\n  himaq train --algo iql --levels 2 --seed 10\n  himaq train --resume runs/door-rlpd-l2-s1-...   # continue a stopped run\n  himaq train --from-offline runs/door-iql-l2-s1-... --set iql.temperature=1\n\nCtrl-C stops the actors, lets the learner checkpoint, and exits 0; --resume goes on from there."
+        after_help = "Examples:\n  himaq train                                   # HiMAQ+RLPD on door, one actor per core\n  himaq train --actors 2 --steps 20000 --pretrained runs/door-pretrain-l2-s1-...\n  himaq train --algo iql --levels 2 --seed 10\n  himaq train --resume runs/door-rlpd-l2-s1-...   # continue a stopped run\n  himaq train --from-offline runs/door-iql-l2-s1-... --set iql.temperature=1\n  himaq train --protocol ours                   # this project's semantics, not MAQ's code's\n  himaq train --set train.time_limit=bootstrap  # the paper protocol with one row switched\n\nCtrl-C stops the actors, lets the learner checkpoint, and exits 0; --resume goes on from there."
     )]
     Train(TrainArgs),
     /// Send a control command to the actors of a live run.
@@ -104,6 +104,10 @@ pub struct PretrainArgs {
     pub out: Option<PathBuf>,
     #[arg(long)]
     pub epochs: Option<usize>,
+    /// `paper` (MAQ's code: windows across demos, PyTorch's initialisation,
+    /// MAQ's codebook rules for --levels 1; the default) or `ours`.
+    #[arg(long, value_parser = ["paper", "ours"])]
+    pub protocol: Option<String>,
     #[command(flatten)]
     pub config: ConfigArgs,
 }
@@ -112,6 +116,9 @@ impl PretrainArgs {
     /// The flags as configuration overrides, applied after `--config` and before `--set`.
     pub fn overrides(&self) -> Vec<String> {
         let mut sets = Vec::new();
+        if let Some(protocol) = &self.protocol {
+            sets.push(format!("protocol={protocol}"));
+        }
         if let Some(task) = self.task {
             sets.push(format!("run.task={task}"));
         }
@@ -227,6 +234,11 @@ pub struct TrainArgs {
     pub algo: Option<String>,
     #[arg(long, value_parser = clap::value_parser!(u8).range(1..=2))]
     pub levels: Option<u8>,
+    /// `paper` (as MAQ's released code does: the default) or `ours` (this
+    /// project's semantics); each of the keys it sets can be changed with --set
+    /// (see docs/protocol.md).
+    #[arg(long, value_parser = ["paper", "ours"])]
+    pub protocol: Option<String>,
     /// Actor processes (default: one per core).
     #[arg(long)]
     pub actors: Option<usize>,
@@ -266,6 +278,7 @@ impl TrainArgs {
             }
         };
         push("run.task", self.task.map(|t| t.to_string()));
+        push("train.protocol", self.protocol.clone());
         push("train.algo", self.algo.clone());
         push("codebook.levels", self.levels.map(|l| l.to_string()));
         push("runtime.actors", self.actors.map(|a| a.to_string()));

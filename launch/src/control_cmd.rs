@@ -40,6 +40,7 @@ pub fn run(args: &ControlArgs) -> anyhow::Result<ExitCode> {
         command,
         target: args.actor.unwrap_or(Control::ALL_ACTORS),
         argument: args.episodes,
+        first_seed: himaq_common::seeds::EvaluationPurpose::Manual.first_seed(cfg.run.seed),
         nonce: nonce(),
     };
     let delivered = sender.send_when_connected(message, Duration::from_millis(500))?;

@@ -1,5 +1,7 @@
 //! `himaq eval RUN`: deterministic rollouts of a run's best (or latest) policy on
-//! the evaluation seeds, success under both rules, the D4RL normalised score, and
+//! the final evaluation's seeds (a range apart from the seeds of the rounds that
+//! picked the best checkpoint), success under both rules (`success` is the
+//! paper's, at the final step), the D4RL normalised score, and
 //! the human-likeness distances to the test-split demos, raw and normalised by
 //! D_random (uniformly random primitive actions) and D_human (the train-split
 //! demos against the test split). The two references are computed once per run
@@ -13,13 +15,13 @@ use std::process::ExitCode;
 use anyhow::Context;
 use himaq_actor::assets;
 use himaq_actor::env::AdroitEnv;
-use himaq_actor::macro_actor::derive_seed;
-use himaq_actor::rollout::{self, evaluation_seed};
+use himaq_actor::rollout;
 use himaq_common::codebook::MacroVqVae;
-use himaq_common::config::{self, TrainConfig};
+use himaq_common::config::{self, EvalSeeds, TrainConfig};
 use himaq_common::demos::{self, Demonstration};
 use himaq_common::metrics::likeness::{self, Distances, DtwMode, Trajectory};
 use himaq_common::policy::PolicyNet;
+use himaq_common::seeds::{self, derive_seed, EvaluationPurpose, SeedRange};
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 use tch::Device;
@@ -42,7 +44,8 @@ struct ReferenceKey {
     test_episodes: Vec<usize>,
     dtw: DtwMode,
     random_episodes: usize,
-    seed: u64,
+    /// The first reset seed of the random episodes (the final evaluation's).
+    first_seed: u64,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -105,8 +108,19 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         test_episodes: test_eps.clone(),
         dtw: mode,
         random_episodes: args.random_episodes,
-        seed: cfg.run.seed,
+        first_seed: EvaluationPurpose::Final.first_seed(cfg.run.seed),
     };
+    let final_seeds = SeedRange {
+        first: EvaluationPurpose::Final.first_seed(cfg.run.seed),
+        count: args.episodes.max(args.random_episodes) as u64,
+    };
+    let selection_seeds = selection_seeds(run_dir, &cfg)?;
+    if let Some(selection) = &selection_seeds {
+        anyhow::ensure!(
+            !selection.overlaps(&final_seeds),
+            "the final evaluation's seeds {final_seeds:?} overlap the selection rounds' {selection:?}"
+        );
+    }
     let reference_file = eval_dir.join("reference.json");
     let cached: Option<References> = std::fs::read_to_string(&reference_file)
         .ok()
@@ -123,7 +137,9 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<ExitCode> {
                 args.random_episodes,
                 train.len()
             );
-            let random = parallel(args.random_episodes, threads, |i| random_episode(&cfg, i))?;
+            let random = parallel(args.random_episodes, threads, |i| {
+                random_episode(&cfg, final_seeds.seed(i as u64), i)
+            })?;
             let random_d = parallel(random.len(), threads, |i| to_test(&random[i].trajectory))?;
             let human_d = parallel(train.len(), threads, |i| to_test(&train[i]))?;
             let r = References {
@@ -147,7 +163,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         policy_path.display()
     );
     let episodes = parallel(args.episodes, threads, |i| {
-        agent_episode(&cfg, &policy_path, i)
+        agent_episode(&cfg, &policy_path, final_seeds.seed(i as u64))
     })?;
     let per_episode = parallel(episodes.len(), threads, |i| {
         to_test(&episodes[i].trajectory)
@@ -157,18 +173,31 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     let n = episodes.len() as f64;
     let mean_return = episodes.iter().map(|e| e.episode_return).sum::<f64>() / n;
     let pair = |raw: f64, norm: f64| serde_json::json!({ "raw": raw, "normalized": norm });
+    let success_final = episodes.iter().filter(|e| e.success_final).count() as f64 / n;
+    let played = SeedRange {
+        count: episodes.len() as u64,
+        ..final_seeds
+    };
     let result = serde_json::json!({
         "task": task.name(), "algo": cfg.train.algo.name(), "levels": cfg.codebook.levels, "seed": cfg.run.seed,
+        "protocol": cfg.train.protocol.name(),
         "episodes": episodes.len(),
+        "success": success_final,
+        "success_rule": SUCCESS_RULE,
         "success_d4rl": episodes.iter().filter(|e| e.success_d4rl).count() as f64 / n,
-        "success_final": episodes.iter().filter(|e| e.success_final).count() as f64 / n,
+        "success_final": success_final,
         "d4rl_score": task.d4rl_score(mean_return),
         "return": mean_return,
         "dtw_s": pair(raw.dtw_s, normalized.dtw_s), "dtw_a": pair(raw.dtw_a, normalized.dtw_a),
         "wd_s": pair(raw.wd_s, normalized.wd_s), "wd_a": pair(raw.wd_a, normalized.wd_a),
         "dtw_mode": mode, "checkpoint": which, "policy": policy_path,
         "reference": { "random": references.random, "human": references.human, "random_episodes": args.random_episodes, "random_success_d4rl": references.random_success_d4rl },
-        "test_episodes": test_eps, "seed_rule": "episode i resets with derive_seed(run seed, \"eval\", i), the same seeds as the training run's evaluation rounds",
+        "test_episodes": test_eps,
+        "episode_seeds": {
+            "final": played,
+            "selection": selection_seeds,
+            "rule": "an episode resets with one seed of a range; the final evaluation's range starts at derive_seed(run seed, \"final\"), the selection rounds' at derive_seed(run seed, \"select\"), and the two never overlap",
+        },
     });
     let stem = results_stem(args.checkpoint);
     let json_path = eval_dir.join(format!("{stem}.json"));
@@ -184,6 +213,30 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// What `success` in the results means.
+const SUCCESS_RULE: &str = "final step: goal achieved at the last step of the episode, as the paper counts it (MAQ's human_similarity_utils.py); success_d4rl is D4RL's rule (goal achieved on more than 25 steps)";
+
+/// The seeds every selection round of the run played, as one range (None for a
+/// run that never evaluated, or whose checkpoint predates seed ranges).
+fn selection_seeds(run_dir: &Path, cfg: &TrainConfig) -> anyhow::Result<Option<SeedRange>> {
+    let state = run_dir.join("checkpoints/resume/state.json");
+    let Ok(text) = std::fs::read_to_string(&state) else {
+        return Ok(None);
+    };
+    let state: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("reading {}", state.display()))?;
+    let Some(rounds) = state["rounds_opened"].as_u64() else {
+        return Ok(None);
+    };
+    let per_round = cfg.train.eval_episodes as u64;
+    let fresh = cfg.train.eval_seeds == EvalSeeds::Fresh;
+    let count = if fresh { rounds * per_round } else { per_round };
+    Ok((rounds > 0).then(|| SeedRange {
+        count,
+        ..seeds::selection_round(cfg.run.seed, 0, per_round, fresh)
+    }))
+}
+
 fn markdown(r: &serde_json::Value) -> String {
     let f = |v: &serde_json::Value| v.as_f64().map_or("-".to_string(), |x| format!("{x:.3}"));
     let mut out = format!(
@@ -196,11 +249,11 @@ fn markdown(r: &serde_json::Value) -> String {
         r["checkpoint"].as_str().unwrap_or(""),
         r["dtw_mode"].as_str().unwrap_or("")
     );
-    out += "| success (D4RL) | success (final step) | D4RL score | return |\n| --- | --- | --- | --- |\n";
+    out += "| success (final step, the paper's) | success (D4RL rule) | D4RL score | return |\n| --- | --- | --- | --- |\n";
     out += &format!(
         "| {} | {} | {:.1} | {:.1} |\n\n",
-        f(&r["success_d4rl"]),
         f(&r["success_final"]),
+        f(&r["success_d4rl"]),
         r["d4rl_score"].as_f64().unwrap_or(f64::NAN),
         r["return"].as_f64().unwrap_or(f64::NAN)
     );
@@ -296,7 +349,7 @@ fn flatten(rows: Vec<Vec<f64>>) -> Vec<f64> {
     rows.into_iter().flatten().collect()
 }
 
-fn agent_episode(cfg: &TrainConfig, policy_path: &Path, index: usize) -> anyhow::Result<Episode> {
+fn agent_episode(cfg: &TrainConfig, policy_path: &Path, seed: u64) -> anyhow::Result<Episode> {
     let task = cfg.run.task;
     let codebook = MacroVqVae::load_for_training(cfg, Device::Cpu)?;
     let mut policy = PolicyNet::new(
@@ -311,14 +364,7 @@ fn agent_episode(cfg: &TrainConfig, policy_path: &Path, index: usize) -> anyhow:
         .with_context(|| format!("loading {}", policy_path.display()))?;
     let mut env = AdroitEnv::new(task, &assets::locate(cfg.data.assets.as_deref())?)?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-    let r = rollout::rollout(
-        &mut env,
-        &codebook,
-        &policy,
-        evaluation_seed(cfg.run.seed, index as u64),
-        true,
-        &mut rng,
-    )?;
+    let r = rollout::rollout(&mut env, &codebook, &policy, seed, true, &mut rng)?;
     Ok(Episode {
         episode_return: r.episode_return,
         success_d4rl: r.success_d4rl,
@@ -330,11 +376,11 @@ fn agent_episode(cfg: &TrainConfig, policy_path: &Path, index: usize) -> anyhow:
     })
 }
 
-/// Uniformly random primitive actions from the evaluation episodes' start states.
-fn random_episode(cfg: &TrainConfig, index: usize) -> anyhow::Result<Episode> {
+/// Uniformly random primitive actions from an evaluation episode's start state.
+fn random_episode(cfg: &TrainConfig, seed: u64, index: usize) -> anyhow::Result<Episode> {
     let task = cfg.run.task;
     let mut env = AdroitEnv::new(task, &assets::locate(cfg.data.assets.as_deref())?)?;
-    env.reset(Some(evaluation_seed(cfg.run.seed, index as u64)));
+    env.reset(Some(seed));
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(derive_seed(&[
         cfg.run.seed,
         0x726e64,

@@ -1,40 +1,104 @@
 //! `himaq report RUN...`: the paper's table layout from evaluated runs. Runs are
 //! grouped into agents (HiMAQ = two-level codebook, MAQ = one level; + the
-//! algorithm); per agent and task the mean and seed std of the normalised
-//! DTW_s, DTW_a, WD_s, WD_a and success (both rules); an Average row per agent over its tasks
-//! with the pooled seed std sqrt(mean s_i^2), as the paper aggregates. Writes
-//! `report.md`, `report.csv`, and SVG plots: learning curves with seed bands and
-//! bars of each agent's scores.
+//! algorithm; + what the run changed from its protocol's preset, so ablations
+//! and LayerNorm critics are their own rows); per agent and task the mean and
+//! seed std of the normalised DTW_s, DTW_a, WD_s, WD_a and success (the paper's
+//! final-step rule, then D4RL's), a 95% bootstrap confidence interval over
+//! seeds, and from 5 seeds on the interquartile mean; an Average row per agent
+//! over its tasks with the pooled seed std sqrt(mean s_i^2), as the paper
+//! aggregates. Writes `report.md`, `report.csv`, and SVG plots: learning curves
+//! with seed bands and bars of each agent's scores.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context;
-use himaq_common::config::{self, PolicyOver, TrainConfig};
-use himaq_common::metrics::likeness::pooled_std;
+use himaq_common::config::{self, PolicyOver, Protocol, TrainConfig, PRESET_ROWS};
+use himaq_common::metrics::aggregate::{bootstrap_ci, interquartile_mean, mean_std, pooled_std};
 use himaq_common::plot::{BarChart, LinePlot, Series};
 use serde_json::Value;
 
 use crate::cli::ReportArgs;
 
 /// (key in eval.json, CSV column, label in tables and plots): the normalised
-/// scores, then success by D4RL's rule and by MAQ's final-step rule (the paper's
-/// success column is MAQ's).
+/// scores, then success at the final step (the paper's, via MAQ's
+/// `human_similarity_utils.py`) and by D4RL's rule.
 const METRICS: [(&str, &str, &str); 6] = [
     ("dtw_s", "DTW_s", "DTW_s"),
     ("dtw_a", "DTW_a", "DTW_a"),
     ("wd_s", "WD_s", "WD_s"),
     ("wd_a", "WD_a", "WD_a"),
-    ("success_d4rl", "success", "success (D4RL)"),
-    ("success_final", "success_final", "success (final)"),
+    ("success_final", "success", "success"),
+    ("success_d4rl", "success_d4rl", "success (D4RL)"),
 ];
+
+/// A metric over one agent's seeds on one task.
+#[derive(Debug, Clone, Copy)]
+struct SeedStats {
+    mean: f64,
+    std: f64,
+    ci: (f64, f64),
+    /// From 5 seeds on.
+    iqm: Option<f64>,
+}
+
+impl SeedStats {
+    fn of(values: &[f64]) -> Self {
+        let (mean, std) = mean_std(values);
+        Self {
+            mean,
+            std,
+            ci: bootstrap_ci(values),
+            iqm: (values.len() >= 5).then(|| interquartile_mean(values)),
+        }
+    }
+}
 
 struct Evaluated {
     dir: PathBuf,
     agent: String,
     task: String,
     eval: Value,
+    training: Training,
+}
+
+/// What a run's evaluation rounds and value watch showed during training (from
+/// its `metrics.jsonl`).
+#[derive(Debug, Clone, Copy, Default)]
+struct Training {
+    /// Rounds with a result, and the highest and the last round's success (the
+    /// final-step rule).
+    rounds: usize,
+    peak_success: f64,
+    last_success: f64,
+    /// Whether the batch mean Q ever passed the bound the rewards allow
+    /// (`q_bound`, max |macro reward| / (1 - gamma)).
+    q_past_bound: bool,
+}
+
+impl Training {
+    fn read(dir: &Path) -> Self {
+        let Ok(records) = himaq_learner::curves::read_metrics(dir) else {
+            return Self::default();
+        };
+        let rounds: Vec<f64> = records
+            .iter()
+            .filter_map(|r| r.get("eval_success_final")?.as_f64())
+            .collect();
+        let q_past_bound = records.iter().any(|r| {
+            matches!(
+                (r.get("q_mean").and_then(Value::as_f64), r.get("q_bound").and_then(Value::as_f64)),
+                (Some(q), Some(bound)) if q > bound
+            )
+        });
+        Self {
+            rounds: rounds.len(),
+            peak_success: rounds.iter().copied().fold(f64::NAN, f64::max),
+            last_success: rounds.last().copied().unwrap_or(f64::NAN),
+            q_past_bound,
+        }
+    }
 }
 
 fn agent_name(cfg: &TrainConfig) -> String {
@@ -44,12 +108,56 @@ fn agent_name(cfg: &TrainConfig) -> String {
         "MAQ"
     };
     let algo = cfg.train.algo.name().to_uppercase();
-    let ablation = if cfg.train.policy_over == PolicyOver::Action && cfg.codebook.levels == 2 {
-        " (policy over A)"
-    } else {
-        ""
+    let mut variant = Vec::new();
+    if cfg.train.policy_over == PolicyOver::Action && cfg.codebook.levels == 2 {
+        variant.push("policy over A".to_string());
+    }
+    if cfg.train.protocol == Protocol::Ours {
+        variant.push("ours".to_string());
+    }
+    variant.extend(preset_departures(cfg));
+    let layer_norm = match cfg.train.algo {
+        config::Algorithm::Iql => cfg.iql.critic_layer_norm,
+        _ => cfg.sac.critic_layer_norm,
     };
-    format!("{base}+{algo}{ablation}")
+    if layer_norm {
+        variant.push("LayerNorm critics".to_string());
+    }
+    if variant.is_empty() {
+        format!("{base}+{algo}")
+    } else {
+        format!("{base}+{algo} ({})", variant.join(", "))
+    }
+}
+
+/// `key=value` for each preset key the run set otherwise than its protocol does
+/// (but the evaluation cadence, which picks when to look, not what is learnt).
+fn preset_departures(cfg: &TrainConfig) -> Vec<String> {
+    let table = toml::Table::try_from(cfg).expect("a config serialises");
+    PRESET_ROWS
+        .iter()
+        .filter(|row| row.key != "train.eval_every_decisions")
+        .filter_map(|row| {
+            let (section, name) = row.key.split_once('.')?;
+            let value = table.get(section)?.get(name)?;
+            let preset = match cfg.train.protocol {
+                Protocol::Paper => row.paper,
+                Protocol::Ours => row.ours,
+            };
+            let expected: toml::Value =
+                format!("v = {preset}").parse::<toml::Table>().ok()?["v"].clone();
+            let same = match (
+                value.as_float(),
+                expected
+                    .as_float()
+                    .or(expected.as_integer().map(|i| i as f64)),
+            ) {
+                (Some(a), Some(b)) => a == b,
+                _ => value == &expected,
+            };
+            (!same).then(|| format!("{}={}", row.key, value))
+        })
+        .collect()
 }
 
 /// Normalised score (or success) of one evaluation.
@@ -60,38 +168,8 @@ fn value(eval: &Value, key: &str) -> f64 {
         .unwrap_or(f64::NAN)
 }
 
-fn mean_std(values: &[f64]) -> (f64, f64) {
-    let n = values.len() as f64;
-    let mean = values.iter().sum::<f64>() / n;
-    let std = if values.len() > 1 {
-        (values.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / (n - 1.0)).sqrt()
-    } else {
-        0.0
-    };
-    (mean, std)
-}
-
 pub fn run(args: &ReportArgs) -> anyhow::Result<ExitCode> {
-    let mut runs = Vec::new();
-    for dir in &args.runs {
-        let cfg: TrainConfig = config::resolve(Some(&dir.join("config.toml")), &[])
-            .with_context(|| format!("{} is not a training run", dir.display()))?;
-        let eval_path = dir.join("eval/eval.json");
-        let eval: Value =
-            serde_json::from_str(&std::fs::read_to_string(&eval_path).with_context(|| {
-                format!(
-                    "{} has no evaluation: run `himaq eval {}` first",
-                    dir.display(),
-                    dir.display()
-                )
-            })?)?;
-        runs.push(Evaluated {
-            dir: dir.clone(),
-            agent: agent_name(&cfg),
-            task: cfg.run.task.name().to_string(),
-            eval,
-        });
-    }
+    let runs = load_runs(&args.runs)?;
     let out = match &args.out {
         Some(out) => out.clone(),
         None => {
@@ -108,74 +186,229 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<ExitCode> {
             .or_default()
             .push(r);
     }
-    let mut md = String::from("# HiMAQ report\n\nNormalised human-likeness scores (higher is better; 1 = the train-split humans, 0 = uniformly random actions) and success (D4RL's rule: the goal on more than 25 steps; MAQ's: at the final step): mean ± seed std.\n\n| agent | task | seeds |");
-    for (_, _, label) in METRICS {
-        md += &format!(" {label} |");
+    let table = Table::of(&groups);
+    let mut md = table.markdown();
+    md += &training_markdown(&groups);
+    md += &per_run_markdown(&runs);
+    std::fs::write(out.join("report.md"), &md)?;
+    std::fs::write(out.join("report.csv"), table.csv())?;
+    write_plots(&out, &groups, &table.averages)?;
+    print!("{md}");
+    eprintln!("report written to {}", out.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+fn load_runs(dirs: &[PathBuf]) -> anyhow::Result<Vec<Evaluated>> {
+    let mut runs = Vec::new();
+    for dir in dirs {
+        let cfg: TrainConfig = config::resolve(Some(&dir.join("config.toml")), &[])
+            .with_context(|| format!("{} is not a training run", dir.display()))?;
+        let eval_path = dir.join("eval/eval.json");
+        let eval: Value =
+            serde_json::from_str(&std::fs::read_to_string(&eval_path).with_context(|| {
+                format!(
+                    "{} has no evaluation: run `himaq eval {}` first",
+                    dir.display(),
+                    dir.display()
+                )
+            })?)
+            .with_context(|| format!("{} is not valid JSON", eval_path.display()))?;
+        runs.push(Evaluated {
+            dir: dir.clone(),
+            agent: agent_name(&cfg),
+            task: cfg.run.task.name().to_string(),
+            eval,
+            training: Training::read(dir),
+        });
     }
-    md += &format!("\n| --- | --- | --- |{}\n", " --- |".repeat(METRICS.len()));
-    let mut csv = String::from("agent,task,seeds");
-    for (_, column, _) in METRICS {
-        csv += &format!(",{column},{column}_std");
-    }
-    csv += ",d4rl_score,raw_dtw_s,raw_dtw_a,raw_wd_s,raw_wd_a\n";
-    let mut per_agent: BTreeMap<String, Vec<Vec<(f64, f64)>>> = BTreeMap::new();
-    for ((agent, task), members) in &groups {
-        let stats: Vec<(f64, f64)> = METRICS
+    Ok(runs)
+}
+
+/// One row per agent and task, then an Average row per agent.
+struct Table {
+    rows: Vec<Row>,
+    averages: Vec<(String, Vec<(f64, f64)>)>,
+}
+
+struct Row {
+    agent: String,
+    task: String,
+    seeds: usize,
+    stats: Vec<SeedStats>,
+    /// D4RL score and the four raw distances, seed means.
+    extra: [f64; 5],
+}
+
+impl Table {
+    fn of(groups: &BTreeMap<(String, String), Vec<&Evaluated>>) -> Self {
+        let mut rows = Vec::new();
+        for ((agent, task), members) in groups {
+            let over_seeds = |f: &dyn Fn(&Value) -> f64| -> Vec<f64> {
+                members.iter().map(|r| f(&r.eval)).collect()
+            };
+            let stats = METRICS
+                .iter()
+                .map(|(key, _, _)| SeedStats::of(&over_seeds(&|e| value(e, key))))
+                .collect();
+            let mean_of = |f: &dyn Fn(&Value) -> f64| mean_std(&over_seeds(f)).0;
+            let raw = |k: &'static str| move |e: &Value| e[k]["raw"].as_f64().unwrap_or(f64::NAN);
+            let extra = [
+                mean_of(&|e| e["d4rl_score"].as_f64().unwrap_or(f64::NAN)),
+                mean_of(&raw("dtw_s")),
+                mean_of(&raw("dtw_a")),
+                mean_of(&raw("wd_s")),
+                mean_of(&raw("wd_a")),
+            ];
+            rows.push(Row {
+                agent: agent.clone(),
+                task: task.clone(),
+                seeds: members.len(),
+                stats,
+                extra,
+            });
+        }
+        let mut per_agent: BTreeMap<&str, Vec<&Row>> = BTreeMap::new();
+        for row in &rows {
+            per_agent.entry(&row.agent).or_default().push(row);
+        }
+        let averages = per_agent
             .iter()
-            .map(|(key, _, _)| {
-                mean_std(
-                    &members
-                        .iter()
-                        .map(|r| value(&r.eval, key))
-                        .collect::<Vec<_>>(),
-                )
+            .map(|(agent, tasks)| {
+                let avg = (0..METRICS.len())
+                    .map(|k| {
+                        let means: Vec<f64> = tasks.iter().map(|t| t.stats[k].mean).collect();
+                        let stds: Vec<f64> = tasks.iter().map(|t| t.stats[k].std).collect();
+                        (
+                            means.iter().sum::<f64>() / means.len() as f64,
+                            pooled_std(&stds),
+                        )
+                    })
+                    .collect();
+                (agent.to_string(), avg)
             })
             .collect();
-        let extra = |f: &dyn Fn(&Value) -> f64| {
-            mean_std(&members.iter().map(|r| f(&r.eval)).collect::<Vec<_>>()).0
+        Self { rows, averages }
+    }
+
+    fn tasks_of(&self, agent: &str) -> usize {
+        self.rows.iter().filter(|r| r.agent == agent).count()
+    }
+
+    fn markdown(&self) -> String {
+        let mut md = String::from(
+            "# HiMAQ report\n\nNormalised human-likeness scores (higher is better; 1 = the train-split humans, 0 = uniformly random actions) and success (the paper's: the goal achieved at the final step; D4RL's: on more than 25 steps), each as mean ± seed std [95% bootstrap confidence interval of the mean over seeds].\n\n| agent | task | seeds |",
+        );
+        for (_, _, label) in METRICS {
+            md += &format!(" {label} |");
+        }
+        md += &format!("\n| --- | --- | --- |{}\n", " --- |".repeat(METRICS.len()));
+        for row in &self.rows {
+            md += &format!("| {} | {} | {} |", row.agent, row.task, row.seeds);
+            for s in &row.stats {
+                md += &format!(
+                    " {:.2} ± {:.2} [{:.2}, {:.2}] |",
+                    s.mean, s.std, s.ci.0, s.ci.1
+                );
+            }
+            md += "\n";
+        }
+        for (agent, avg) in &self.averages {
+            md += &format!(
+                "| **{agent}** | **Average** ({} tasks) | |",
+                self.tasks_of(agent)
+            );
+            for (m, s) in avg {
+                md += &format!(" **{m:.2}** ± {s:.2} |");
+            }
+            md += "\n";
+        }
+        let robust: Vec<&Row> = self
+            .rows
+            .iter()
+            .filter(|r| r.stats[0].iqm.is_some())
+            .collect();
+        if !robust.is_empty() {
+            md += "\nInterquartile means over seeds (the middle half of the seeds; rows with 5 or more seeds):\n\n| agent | task | seeds |";
+            for (_, _, label) in METRICS {
+                md += &format!(" {label} |");
+            }
+            md += &format!("\n| --- | --- | --- |{}\n", " --- |".repeat(METRICS.len()));
+            for row in robust {
+                md += &format!("| {} | {} | {} |", row.agent, row.task, row.seeds);
+                for s in &row.stats {
+                    md += &format!(" {:.2} |", s.iqm.unwrap_or(f64::NAN));
+                }
+                md += "\n";
+            }
+        }
+        md
+    }
+
+    fn csv(&self) -> String {
+        let mut csv = String::from("agent,task,seeds");
+        for (_, column, _) in METRICS {
+            csv += &format!(",{column},{column}_std,{column}_ci_low,{column}_ci_high,{column}_iqm");
+        }
+        csv += ",d4rl_score,raw_dtw_s,raw_dtw_a,raw_wd_s,raw_wd_a\n";
+        let field = |x: Option<f64>| x.map_or(String::new(), |x| x.to_string());
+        for row in &self.rows {
+            csv += &format!("\"{}\",{},{}", row.agent, row.task, row.seeds);
+            for s in &row.stats {
+                csv += &format!(
+                    ",{},{},{},{},{}",
+                    s.mean,
+                    s.std,
+                    s.ci.0,
+                    s.ci.1,
+                    field(s.iqm)
+                );
+            }
+            for x in row.extra {
+                csv += &format!(",{x}");
+            }
+            csv += "\n";
+        }
+        for (agent, avg) in &self.averages {
+            csv += &format!("\"{agent}\",Average,{}", self.tasks_of(agent));
+            for (m, s) in avg {
+                csv += &format!(",{m},{s},,,");
+            }
+            csv += ",,,,,\n";
+        }
+        csv
+    }
+}
+
+/// The evaluation rounds during training: the peak and the last round's success
+/// (a run that learns and then collapses shows a high peak and a low last), and
+/// how many runs' critics passed the bound their rewards allow.
+fn training_markdown(groups: &BTreeMap<(String, String), Vec<&Evaluated>>) -> String {
+    let mut md = String::from("\nDuring training (the evaluation rounds, success at the final step; Q past bound: runs whose batch mean Q exceeded max |macro reward| / (1 - gamma) at some point):\n\n| agent | task | seeds | peak round | last round | Q past bound |\n| --- | --- | --- | --- | --- | --- |\n");
+    for ((agent, task), members) in groups {
+        let over = |f: &dyn Fn(&Training) -> f64| -> Vec<f64> {
+            members.iter().map(|r| f(&r.training)).collect()
         };
+        let (peak, peak_std) = mean_std(&over(&|t| t.peak_success));
+        let (last, last_std) = mean_std(&over(&|t| t.last_success));
+        let past = members.iter().filter(|r| r.training.q_past_bound).count();
         md += &format!(
-            "| {agent} | {task} | {} |{}\n",
+            "| {agent} | {task} | {} | {peak:.2} ± {peak_std:.2} | {last:.2} ± {last_std:.2} | {past} of {} |\n",
             members.len(),
-            md_cells(&stats, false)
+            members.len()
         );
-        csv += &format!("{agent},{task},{}{}", members.len(), csv_cells(&stats));
-        csv += &format!(
-            ",{},{},{},{},{}\n",
-            extra(&|e| e["d4rl_score"].as_f64().unwrap_or(f64::NAN)),
-            extra(&|e| e["dtw_s"]["raw"].as_f64().unwrap_or(f64::NAN)),
-            extra(&|e| e["dtw_a"]["raw"].as_f64().unwrap_or(f64::NAN)),
-            extra(&|e| e["wd_s"]["raw"].as_f64().unwrap_or(f64::NAN)),
-            extra(&|e| e["wd_a"]["raw"].as_f64().unwrap_or(f64::NAN)),
-        );
-        per_agent.entry(agent.clone()).or_default().push(stats);
     }
-    let mut averages: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
-    for (agent, tasks) in &per_agent {
-        let avg: Vec<(f64, f64)> = (0..METRICS.len())
-            .map(|k| {
-                let means: Vec<f64> = tasks.iter().map(|t| t[k].0).collect();
-                let stds: Vec<f64> = tasks.iter().map(|t| t[k].1).collect();
-                (
-                    means.iter().sum::<f64>() / means.len() as f64,
-                    pooled_std(&stds),
-                )
-            })
-            .collect();
-        md += &format!(
-            "| **{agent}** | **Average** ({} tasks) | |{}\n",
-            tasks.len(),
-            md_cells(&avg, true)
-        );
-        csv += &format!("{agent},Average,{}{},,,,,\n", tasks.len(), csv_cells(&avg));
-        averages.push((agent.clone(), avg));
-    }
-    md += "\nRaw distances, success by the final-step rule and the D4RL score per run:\n\n| run | agent | task | seed | DTW_s | DTW_a | WD_s | WD_a | success (final) | D4RL score |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n";
-    for r in &runs {
+    md
+}
+
+fn per_run_markdown(runs: &[Evaluated]) -> String {
+    let mut md = String::from("\nRaw distances, success under both rules and the D4RL score per run, and its evaluation rounds during training:\n\n| run | agent | task | seed | DTW_s | DTW_a | WD_s | WD_a | success | success (D4RL) | D4RL score | rounds | peak round | last round | Q past bound |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
+    for r in runs {
         let e = &r.eval;
         let raw = |k: &str| e[k]["raw"].as_f64().unwrap_or(f64::NAN);
+        let num = |k: &str| e[k].as_f64().unwrap_or(f64::NAN);
+        let t = r.training;
         md += &format!(
-            "| {} | {} | {} | {} | {:.1} | {:.1} | {:.2} | {:.2} | {:.2} | {:.1} |\n",
+            "| {} | {} | {} | {} | {:.1} | {:.1} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} | {} | {:.2} | {:.2} | {} |\n",
             r.dir
                 .file_name()
                 .map(|n| n.to_string_lossy().into_owned())
@@ -187,12 +420,23 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<ExitCode> {
             raw("dtw_a"),
             raw("wd_s"),
             raw("wd_a"),
-            e["success_final"].as_f64().unwrap_or(f64::NAN),
-            e["d4rl_score"].as_f64().unwrap_or(f64::NAN)
+            num("success_final"),
+            num("success_d4rl"),
+            num("d4rl_score"),
+            t.rounds,
+            t.peak_success,
+            t.last_success,
+            if t.q_past_bound { "yes" } else { "no" },
         );
     }
-    std::fs::write(out.join("report.md"), &md)?;
-    std::fs::write(out.join("report.csv"), &csv)?;
+    md
+}
+
+fn write_plots(
+    out: &Path,
+    groups: &BTreeMap<(String, String), Vec<&Evaluated>>,
+    averages: &[(String, Vec<(f64, f64)>)],
+) -> anyhow::Result<()> {
     let bars = BarChart {
         title: "Human-likeness and success per agent (average over tasks)".into(),
         y_label: "normalised score".into(),
@@ -200,7 +444,7 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<ExitCode> {
             .iter()
             .map(|(_, _, label)| label.to_string())
             .collect(),
-        series: averages,
+        series: averages.to_vec(),
     };
     std::fs::write(out.join("plots/scores.svg"), bars.to_svg())?;
     for (key, title, file) in [
@@ -223,23 +467,7 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<ExitCode> {
         };
         std::fs::write(out.join("plots").join(file), plot.to_svg())?;
     }
-    print!("{md}");
-    eprintln!("report written to {}", out.display());
-    Ok(ExitCode::SUCCESS)
-}
-
-/// `mean ± std` table cells (means in bold for the Average rows).
-fn md_cells(stats: &[(f64, f64)], bold: bool) -> String {
-    let b = if bold { "**" } else { "" };
-    stats
-        .iter()
-        .map(|(m, s)| format!(" {b}{m:.2}{b} ± {s:.2} |"))
-        .collect()
-}
-
-/// `,mean,std` CSV cells.
-fn csv_cells(stats: &[(f64, f64)]) -> String {
-    stats.iter().map(|(m, s)| format!(",{m},{s}")).collect()
+    Ok(())
 }
 
 /// Mean and mean +- std of `key` over the runs, on a common grid of macro

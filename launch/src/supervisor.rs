@@ -289,8 +289,7 @@ async fn supervise_async(
     let _ = control.send(Control {
         command: Control::STOP,
         target: Control::ALL_ACTORS,
-        argument: 0,
-        nonce: 0,
+        ..Default::default()
     });
     for slot in &mut actors {
         if let Some(child) = slot.child.as_mut() {

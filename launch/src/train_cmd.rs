@@ -26,6 +26,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     }
     if let Some(given) = cfg.train.pretrained.clone() {
         adopt_codebook_shape(&mut cfg, &check_pretrained(&given)?)?;
+        warn_if_other_protocol(&cfg, &given);
     }
     let name = run_dir::default_name(
         cfg.run.task.name(),
@@ -39,6 +40,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
         None => {
             tracing::info!("no pretrained codebooks given: pretraining them first");
             let pretrain = PretrainConfig {
+                protocol: cfg.train.protocol,
                 run: config::RunSection {
                     out: Some(dir.join("pretrain")),
                     ..cfg.run.clone()
@@ -226,6 +228,22 @@ fn adopt_codebook_shape(cfg: &mut TrainConfig, meta: &CodebookMeta) -> anyhow::R
     (c.latent_dim, c.hidden_dim, c.decoder_input) =
         (meta.latent_dim, meta.hidden_dim, meta.decoder_input);
     Ok(())
+}
+
+/// Codebooks pretrained under another protocol than the run's are allowed (an
+/// ablation may want them), but said.
+fn warn_if_other_protocol(cfg: &TrainConfig, pretrained: &Path) {
+    let file = pretrained.join("config.toml");
+    if let Ok(theirs) = config::resolve::<PretrainConfig>(Some(&file), &[]) {
+        if theirs.protocol != cfg.train.protocol {
+            tracing::warn!(
+                "the codebooks in {} were pretrained under the {} protocol, this run follows {}",
+                pretrained.display(),
+                theirs.protocol.name(),
+                cfg.train.protocol.name()
+            );
+        }
+    }
 }
 
 fn check_pretrained(dir: &Path) -> anyhow::Result<CodebookMeta> {

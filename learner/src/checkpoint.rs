@@ -83,6 +83,10 @@ pub struct LoopState {
     pub next_evaluation_at: u64,
     pub best: Option<EvaluationResult>,
     pub evaluations: Vec<EvaluationResult>,
+    /// Evaluation rounds asked for so far: the next round's place in the
+    /// selection seed range.
+    #[serde(default)]
+    pub rounds_opened: u64,
     /// Actor generations to start from on resume, so episode ids never repeat.
     pub next_generation: u64,
     pub elapsed_s: f64,

@@ -1,8 +1,11 @@
 //! Periodic evaluation: every `train.eval_every_decisions` the learner asks each
-//! actor for its share of `train.eval_episodes` deterministic episodes, gathers
-//! their summaries, and keeps the best policy by evaluation success, then return.
+//! actor for its share of `train.eval_episodes` deterministic episodes from the
+//! round's seeds, gathers their summaries, and keeps the best policy by
+//! `train.select_by` (MAQ: the highest mean return).
 
+use himaq_common::config::Selection;
 use himaq_common::messages::EpisodeSummary;
+use himaq_common::seeds::SeedRange;
 use serde::{Deserialize, Serialize};
 
 /// One evaluation round's result.
@@ -16,12 +19,20 @@ pub struct EvaluationResult {
     pub success_final: f64,
     #[serde(rename = "return")]
     pub mean_return: f64,
+    /// The episodes' reset seeds (absent in checkpoints of older builds).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seeds: Option<SeedRange>,
 }
 
 impl EvaluationResult {
-    /// Better by success (D4RL rule), then by return.
-    pub fn beats(&self, other: &EvaluationResult) -> bool {
-        (self.success_d4rl, self.mean_return) > (other.success_d4rl, other.mean_return)
+    /// Strictly better than `other` by `rule` (so ties keep the earlier round).
+    pub fn beats(&self, other: &EvaluationResult, rule: Selection) -> bool {
+        let key = |r: &EvaluationResult| match rule {
+            Selection::Return => (r.mean_return, 0.0),
+            Selection::SuccessD4rl => (r.success_d4rl, r.mean_return),
+            Selection::SuccessFinal => (r.success_final, r.mean_return),
+        };
+        key(self) > key(other)
     }
 }
 
@@ -32,17 +43,22 @@ pub struct Round {
     /// The policy's parameters when the round was asked for: the best checkpoint
     /// is these, not what the learner has moved on to meanwhile.
     pub params: Vec<f32>,
-    expected: u64,
+    pub seeds: SeedRange,
     summaries: Vec<EpisodeSummary>,
 }
 
 impl Round {
-    pub fn new(macro_decisions: u64, policy_version: u64, params: Vec<f32>, expected: u64) -> Self {
+    pub fn new(
+        macro_decisions: u64,
+        policy_version: u64,
+        params: Vec<f32>,
+        seeds: SeedRange,
+    ) -> Self {
         Self {
             macro_decisions,
             policy_version,
             params,
-            expected,
+            seeds,
             summaries: Vec::new(),
         }
     }
@@ -52,7 +68,7 @@ impl Round {
     }
 
     pub fn complete(&self) -> bool {
-        self.summaries.len() as u64 >= self.expected
+        self.summaries.len() as u64 >= self.seeds.count
     }
 
     /// The round's figures (None when no episode came back).
@@ -71,6 +87,7 @@ impl Round {
             success_d4rl: mean(&|s| f64::from(s.success_d4rl)),
             success_final: mean(&|s| f64::from(s.success_final)),
             mean_return: mean(&|s| s.episode_return),
+            seeds: Some(self.seeds),
         })
     }
 }
@@ -99,14 +116,16 @@ mod tests {
     }
 
     #[test]
-    fn success_first_then_return() {
-        let mut round = Round::new(100, 3, vec![], 2);
+    fn each_rule_ranks_rounds_ties_keep_the_earlier() {
+        let seeds = SeedRange { first: 7, count: 2 };
+        let mut round = Round::new(100, 3, vec![], seeds);
         round.add(summary(true, 10.0));
         assert!(!round.complete());
         round.add(summary(false, 30.0));
         assert!(round.complete());
         let a = round.result().unwrap();
         assert_eq!((a.success_d4rl, a.mean_return), (0.5, 20.0));
+        assert_eq!(a.seeds, Some(seeds));
         let b = EvaluationResult {
             success_d4rl: 0.5,
             mean_return: 25.0,
@@ -117,7 +136,17 @@ mod tests {
             mean_return: -5.0,
             ..a.clone()
         };
-        assert!(b.beats(&a) && c.beats(&b) && !a.beats(&a));
+        let rule = Selection::SuccessD4rl;
+        assert!(b.beats(&a, rule) && c.beats(&b, rule) && !a.beats(&a, rule));
+        // MAQ's rule: return alone.
+        let rule = Selection::Return;
+        assert!(b.beats(&a, rule) && !c.beats(&b, rule) && !a.beats(&a, rule));
+        let d = EvaluationResult {
+            success_final: 1.0,
+            success_d4rl: 0.0,
+            ..a.clone()
+        };
+        assert!(d.beats(&c, Selection::SuccessFinal) && !d.beats(&c, Selection::SuccessD4rl));
     }
 
     #[test]

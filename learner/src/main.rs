@@ -55,12 +55,15 @@ fn main() -> anyhow::Result<()> {
     let device = himaq_common::torch_runtime::select_device(cfg.run.device)?;
     let codebook = MacroVqVae::load_for_training(&cfg, device)?;
     let task = cfg.run.task;
+    // The networks' initial weights follow the run seed (a resumed run loads them).
+    tch::manual_seed(cfg.run.seed as i64);
     let policy = PolicyNet::new(
         task.obs_dim(),
         codebook.shape.policy_codes(),
         cfg.train.hidden_dim,
         device,
     );
+    himaq_common::nets::initialise(&policy.vs, cfg.run.init);
     let shape = RunShape {
         actors: cfg.runtime.actors,
         obs_dim: task.obs_dim(),
@@ -79,16 +82,17 @@ fn main() -> anyhow::Result<()> {
                 cfg.rlpd.human_fraction,
                 cfg.train.gamma,
                 policy,
+                cfg.run.init,
                 device,
             )
             .with_parallel(cfg.run.parallel_update),
         ),
         Algorithm::Sac => Box::new(
-            DiscreteSac::new(&cfg.sac, 0.0, cfg.train.gamma, policy, device)
+            DiscreteSac::new(&cfg.sac, 0.0, cfg.train.gamma, policy, cfg.run.init, device)
                 .with_parallel(cfg.run.parallel_update),
         ),
         Algorithm::Iql => Box::new(
-            Iql::new(&cfg.iql, cfg.train.gamma, policy, device)
+            Iql::new(&cfg.iql, cfg.train.gamma, policy, cfg.run.init, device)
                 .with_parallel(cfg.run.parallel_update),
         ),
     };
@@ -120,7 +124,11 @@ fn human_transitions(cfg: &TrainConfig, codebook: &MacroVqVae) -> anyhow::Result
     let loaded = demos::load(&source, cfg.run.task)?;
     let (train, _) = pretrain::read_split(pretrained, loaded.len())
         .with_context(|| format!("the demos in {}", source.path.display()))?;
-    let human = human_data::relabel(codebook, &loaded, &train)?;
+    let semantics = match cfg.train.algo {
+        Algorithm::Iql => cfg.iql.human_transitions,
+        Algorithm::Rlpd | Algorithm::Sac => cfg.rlpd.human_transitions,
+    };
+    let human = human_data::relabel(codebook, &loaded, &train, semantics, cfg.train.algo)?;
     tracing::info!(
         "{} human macro transitions relabelled from {} train demos of {}",
         human.len(),

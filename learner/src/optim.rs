@@ -26,10 +26,24 @@ pub struct Adam {
 impl Adam {
     /// Adam over every trainable variable of `vs` (PyTorch's betas and eps).
     pub fn new(vs: &VarStore, learning_rate: f64) -> Self {
-        let mut params: Vec<(String, Tensor)> = vs
-            .variables()
-            .into_iter()
-            .filter(|(_, t)| t.requires_grad())
+        Self::over(&[("", vs)], learning_rate)
+    }
+
+    /// One Adam over the trainable variables of several stores, each named
+    /// `label.name` (`name` alone for an empty label), as one PyTorch optimizer
+    /// over the parameters of several modules.
+    pub fn over(stores: &[(&str, &VarStore)], learning_rate: f64) -> Self {
+        let mut params: Vec<(String, Tensor)> = stores
+            .iter()
+            .flat_map(|(label, vs)| {
+                vs.variables()
+                    .into_iter()
+                    .filter(|(_, t)| t.requires_grad())
+                    .map(move |(name, t)| match *label {
+                        "" => (name, t),
+                        label => (format!("{label}.{name}"), t),
+                    })
+            })
             .collect();
         params.sort_by(|a, b| a.0.cmp(&b.0));
         let zeros = |params: &[(String, Tensor)]| -> Vec<Tensor> {

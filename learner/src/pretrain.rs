@@ -9,9 +9,11 @@
 use std::path::Path;
 use std::time::Instant;
 
-use himaq_common::codebook::reinit::{perplexity, reinit_underused, usage_counts};
+use himaq_common::codebook::reinit::{
+    perplexity, reinit_underused, reinit_unused_as_copies, usage_counts,
+};
 use himaq_common::codebook::{CodebookMeta, CodebookShape, LossWeights, MacroVqVae};
-use himaq_common::config::{Precision, PretrainConfig};
+use himaq_common::config::{CodebookSection, Precision, PretrainConfig, SingleLevelRules};
 use himaq_common::demos::{split_by_trajectory, Demonstration, Windows};
 use himaq_common::Task;
 use rand::seq::SliceRandom;
@@ -207,6 +209,71 @@ fn stats(indices: &Tensor, codes: usize) -> LevelStats {
     }
 }
 
+/// Whether the codebook is MAQ's one level under MAQ's own rules.
+fn maq_rules(c: &CodebookSection) -> bool {
+    c.levels == 1 && c.single_level_rules == SingleLevelRules::Maq
+}
+
+/// One reinitialisation of dead codes; returns how many were replaced per level.
+///
+/// MAQ's rules (one level): usage is counted as `VQVAE/vqvae_train.py` counts it,
+/// on the first window of each test batch, and unused codes become copies of
+/// used ones. HiMAQ's (the paper): usage over the training batches since the
+/// last reinitialisation, under-used prototypes resampled from the latents each
+/// level covers, from the current networks: e_t for level 1; for level 2 the
+/// q^Z_t after level 1 was refreshed, as distinct prototypes (copies of one Z
+/// row would revive several A prototypes as twins).
+fn reinitialise(
+    model: &MacroVqVae,
+    c: &CodebookSection,
+    (train, test): (&Split, &Split),
+    (usage1, usage2): (&[u64], &[u64]),
+    rng: &mut rand_chacha::ChaCha8Rng,
+) -> (usize, usize) {
+    let codes1 = model.shape.level1_codes();
+    if maq_rules(c) {
+        let (_, i1, _, _, _) = evaluate(model, test);
+        let firsts = Vec::<i64>::try_from(i1.to_device(Device::Cpu)).expect("codes");
+        let mut usage = vec![0u64; codes1];
+        for &code in firsts.iter().step_by(c.batch_size) {
+            usage[code as usize] += 1;
+        }
+        return (reinit_unused_as_copies(&model.level1, &usage, rng).len(), 0);
+    }
+    let (_, _, _, e, _) = evaluate(model, train);
+    let level1 = reinit_underused(
+        &model.level1,
+        usage1,
+        c.reinit_min_uses_subaction as u64,
+        &e,
+        rng,
+    )
+    .len();
+    let Some(level2) = &model.level2 else {
+        return (level1, 0);
+    };
+    let (_, i1, _, _, _) = evaluate(model, train);
+    let used: Vec<i64> = usage_counts(&i1, codes1)
+        .iter()
+        .enumerate()
+        .filter(|(_, &n)| n > 0)
+        .map(|(j, _)| j as i64)
+        .collect();
+    let candidates = model
+        .level1
+        .detach()
+        .index_select(0, &Tensor::from_slice(&used).to(train.states.device()));
+    let level2 = reinit_underused(
+        level2,
+        usage2,
+        c.reinit_min_uses_action as u64,
+        &candidates,
+        rng,
+    )
+    .len();
+    (level1, level2)
+}
+
 pub fn pretrain(
     cfg: &PretrainConfig,
     demos: &[Demonstration],
@@ -255,6 +322,14 @@ pub fn pretrain(
         CodebookShape::new(task.obs_dim(), task.act_dim(), c),
         device,
     );
+    himaq_common::nets::initialise(&model.vs, cfg.run.init);
+    if maq_rules(c) {
+        // MAQ's VQEmbedding: U(-1/K, 1/K) (HiMAQ's: a standard normal).
+        let bound = 1.0 / c.k as f64;
+        tch::no_grad(|| {
+            let _ = model.level1.shallow_clone().uniform_(-bound, bound);
+        });
+    }
     let mut opt =
         tch::nn::OptimizerConfig::build(tch::nn::Adam::default(), &model.vs, c.learning_rate)?;
     let weights = LossWeights {
@@ -293,40 +368,13 @@ pub fn pretrain(
 
         let (mut reinit_level1, mut reinit_level2) = (0, 0);
         if (epoch + 1) % c.reinit_every_epochs == 0 && epoch + 1 < c.epochs {
-            // Candidates are the latents each level covers, from the current
-            // networks: e_t for level 1; for level 2 the q^Z_t after level 1 was
-            // refreshed, as distinct prototypes (copies of one Z row would revive
-            // several A prototypes as twins).
-            let (_, _, _, e, _) = evaluate(&model, &train);
-            reinit_level1 = reinit_underused(
-                &model.level1,
-                &period_usage1,
-                c.reinit_min_uses_subaction as u64,
-                &e,
+            (reinit_level1, reinit_level2) = reinitialise(
+                &model,
+                c,
+                (&train, &test),
+                (&period_usage1, &period_usage2),
                 &mut rng,
-            )
-            .len();
-            if let Some(level2) = &model.level2 {
-                let (_, i1, _, _, _) = evaluate(&model, &train);
-                let used: Vec<i64> = usage_counts(&i1, codes1)
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, &n)| n > 0)
-                    .map(|(j, _)| j as i64)
-                    .collect();
-                let candidates = model
-                    .level1
-                    .detach()
-                    .index_select(0, &Tensor::from_slice(&used).to(device));
-                reinit_level2 = reinit_underused(
-                    level2,
-                    &period_usage2,
-                    c.reinit_min_uses_action as u64,
-                    &candidates,
-                    &mut rng,
-                )
-                .len();
-            }
+            );
             period_usage1.iter_mut().for_each(|u| *u = 0);
             period_usage2.iter_mut().for_each(|u| *u = 0);
         }

@@ -3,6 +3,7 @@
 
 use std::collections::HashMap;
 
+use himaq_common::config::TimeLimitEnd;
 use himaq_common::messages::Transition;
 use rand::Rng;
 use tch::{Device, Kind, TchError, Tensor};
@@ -95,14 +96,15 @@ impl Replay {
     }
 
     /// Adds an actor's macro transition, overwriting the oldest when full. A
-    /// time-limit end is stored as non-terminal, so targets bootstrap through it.
-    pub fn push(&mut self, t: &Transition) {
+    /// true terminal is stored as one; a time-limit end as `time_limit` says.
+    pub fn push(&mut self, t: &Transition, time_limit: TimeLimitEnd) {
+        let time_limit_ends = time_limit == TimeLimitEnd::Terminal && t.flags.time_limit;
         self.push_row(Row {
             state: &t.state,
             code: i64::from(t.code),
             reward: t.reward as f32,
             next_state: &t.next_state,
-            terminal: t.flags.terminal,
+            terminal: t.flags.terminal || time_limit_ends,
         });
     }
 
@@ -116,6 +118,30 @@ impl Replay {
         self.next = (self.next + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
         self.pushed += 1;
+    }
+
+    /// Appends every transition of `other`, oldest first.
+    pub fn extend_from(&mut self, other: &Replay) {
+        let d = other.obs_dim;
+        let start = if other.len < other.capacity {
+            0
+        } else {
+            other.next
+        };
+        for k in 0..other.len {
+            let i = (start + k) % other.capacity;
+            self.push_row(Row {
+                state: &other.states[i * d..(i + 1) * d],
+                code: other.codes[i],
+                reward: other.rewards[i],
+                next_state: &other.next_states[i * d..(i + 1) * d],
+                terminal: other.terminals[i] != 0.0,
+            });
+        }
+    }
+
+    pub fn capacity(&self) -> usize {
+        self.capacity
     }
 
     /// `n` indices drawn uniformly with replacement.
@@ -238,6 +264,49 @@ mod tests {
             next_state: &[v + 1.0, v + 1.0],
             terminal: v > 3.0,
         });
+    }
+
+    #[test]
+    fn a_time_limit_end_is_terminal_only_when_configured() {
+        let transition = |terminal, time_limit| Transition {
+            actor_id: 0,
+            episode_id: 0,
+            step: 0,
+            code: 1,
+            policy_version: 0,
+            reward: 1.0,
+            flags: himaq_common::messages::TransitionFlags {
+                terminal,
+                time_limit,
+                unstable: false,
+            },
+            executed: 2,
+            horizon: 2,
+            state: vec![0.0, 0.0],
+            next_state: vec![1.0, 1.0],
+            actions: vec![0.0; 2],
+        };
+        let mut replay = Replay::new(8, 2);
+        for rule in [TimeLimitEnd::Terminal, TimeLimitEnd::Bootstrap] {
+            replay.push(&transition(false, true), rule);
+            replay.push(&transition(true, false), rule);
+            replay.push(&transition(false, false), rule);
+        }
+        assert_eq!(replay.terminals[..6], [1.0, 1.0, 0.0, 0.0, 1.0, 0.0]);
+    }
+
+    #[test]
+    fn extending_copies_every_row_in_order() {
+        let mut human = Replay::new(3, 2);
+        for v in [1.0, 2.0, 3.0, 4.0] {
+            row(&mut human, v);
+        }
+        let mut shared = Replay::new(10, 2);
+        shared.extend_from(&human);
+        assert_eq!(shared.len(), 3);
+        assert_eq!(shared.codes[..3], [2, 3, 4]);
+        assert_eq!(shared.terminals[..3], [0.0, 0.0, 1.0]);
+        assert_eq!(shared.next_states[..2], [3.0, 3.0]);
     }
 
     #[test]

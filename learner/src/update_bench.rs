@@ -5,7 +5,7 @@
 
 use std::time::Instant;
 
-use himaq_common::config::{DiscreteSacConfig, IqlConfig};
+use himaq_common::config::{DiscreteSacConfig, IqlConfig, NetworkInit};
 use himaq_common::policy::PolicyNet;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -115,7 +115,7 @@ pub fn updates_per_second(
             };
             (
                 Box::new(
-                    Iql::new(&cfg, 0.99, policy, Device::Cpu)
+                    Iql::new(&cfg, 0.99, policy, NetworkInit::Pytorch, Device::Cpu)
                         .with_parallel(parallel)
                         .with_fused(fused),
                 ),
@@ -124,9 +124,16 @@ pub fn updates_per_second(
         }
         _ => (
             Box::new(
-                DiscreteSac::new(&sac, human_fraction, 0.99, policy, Device::Cpu)
-                    .with_parallel(parallel)
-                    .with_fused(fused),
+                DiscreteSac::new(
+                    &sac,
+                    human_fraction,
+                    0.99,
+                    policy,
+                    NetworkInit::Pytorch,
+                    Device::Cpu,
+                )
+                .with_parallel(parallel)
+                .with_fused(fused),
             ),
             sac.batch_size,
         ),

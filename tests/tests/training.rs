@@ -24,7 +24,10 @@ fn state(run_dir: &Path) -> Value {
     .unwrap()
 }
 
-const SMALL: [&str; 7] = [
+/// A short run that still learns: one update per decision (the paper's 0.125
+/// would give this run's 2,200 decisions under 300 updates).
+const SMALL: [&str; 8] = [
+    "sac.updates_per_decision=1",
     "log.interval_s=1",
     "train.warmup_decisions=300",
     "train.hidden_dim=64",
@@ -191,6 +194,20 @@ fn rlpd_learns_evaluates_stops_and_resumes() {
         );
     }
     assert_eq!(e["checkpoint"], "best");
+    // The paper's success is the final-step rule; the final episodes' seeds are
+    // apart from those the best checkpoint was picked on.
+    assert_eq!(e["success"], e["success_final"]);
+    let seeds = &e["episode_seeds"];
+    let range = |r: &Value| (r["first"].as_u64().unwrap(), r["count"].as_u64().unwrap());
+    let (final_first, final_count) = range(&seeds["final"]);
+    let (select_first, select_count) = range(&seeds["selection"]);
+    assert_eq!(final_count, 2);
+    assert!(select_count >= 2, "{seeds}");
+    assert!(
+        final_first.wrapping_sub(select_first) >= select_count
+            && select_first.wrapping_sub(final_first) >= final_count,
+        "{seeds}"
+    );
     let (again, log) = eval(&[]);
     assert!(
         log.contains("from") && !log.contains("computing D_random"),
@@ -233,9 +250,10 @@ fn rlpd_learns_evaluates_stops_and_resumes() {
         .arg(&report));
     assert!(output.status.success(), "{stderr}");
     assert!(
-        stdout.contains("| HiMAQ+RLPD | door | 1 |")
+        stdout.contains("| HiMAQ+RLPD (sac.updates_per_decision=1.0) | door | 1 |")
             && stdout.contains("Average")
-            && stdout.contains("success (D4RL) | success (final) |"),
+            && stdout.contains("| success | success (D4RL) |")
+            && stdout.contains("95% bootstrap confidence interval"),
         "{stdout}"
     );
     for file in [
@@ -339,7 +357,7 @@ fn iql_learns_offline_first_and_sac_needs_no_demos() {
     let fork = tmp.path().join("iql-fork");
     let log = train(
         &["--from-offline", iql.to_str().unwrap(), "--steps", "300"],
-        &["iql.replay_capacity=200"],
+        &["iql.temperature=1.5"],
         Some(&fork),
     );
     assert!(
@@ -352,9 +370,13 @@ fn iql_learns_offline_first_and_sac_needs_no_demos() {
     assert_eq!(copied.len(), offline.len());
     let last = forked.last().unwrap();
     assert!(last["macro_decisions"].as_u64().unwrap() >= 300, "{last}");
-    assert!(last["online_replay"].as_u64().unwrap() <= 200, "{last}");
+    // MAQ's one ring: the human windows, then the online transitions.
+    assert!(
+        last["online_replay"].as_u64().unwrap() > 1000 + 300,
+        "{last}"
+    );
     let config = std::fs::read_to_string(fork.join("config.toml")).unwrap();
-    assert!(config.contains("replay_capacity = 200"), "{config}");
+    assert!(config.contains("temperature = 1.5"), "{config}");
     let source = std::fs::read_to_string(fork.join("source.json")).unwrap();
     assert!(source.contains("offline_stage_of"), "{source}");
     assert_eq!(

@@ -48,6 +48,34 @@ pub fn reinit_underused(
     dead
 }
 
+/// MAQ's reinitialisation (`VQVAE/modules.py`, `reinit_unused_codes`): each row
+/// of `codebook` with no use in `usage` becomes a copy of a used row, drawn with
+/// replacement with probability proportional to its use. Returns the replaced
+/// row indices (none when no row is used).
+pub fn reinit_unused_as_copies(
+    codebook: &Tensor,
+    usage: &[u64],
+    rng: &mut ChaCha8Rng,
+) -> Vec<usize> {
+    use rand::distributions::{Distribution, WeightedIndex};
+    let unused: Vec<usize> = (0..usage.len()).filter(|&i| usage[i] == 0).collect();
+    let Ok(by_use) = WeightedIndex::new(usage) else {
+        return Vec::new(); // nothing used: nothing to copy from
+    };
+    if unused.is_empty() {
+        return unused;
+    }
+    let sources: Vec<i64> = unused.iter().map(|_| by_use.sample(rng) as i64).collect();
+    let device = codebook.device();
+    let rows = Tensor::from_slice(&unused.iter().map(|&i| i as i64).collect::<Vec<_>>()).to(device);
+    tch::no_grad(|| {
+        let copies = codebook.index_select(0, &Tensor::from_slice(&sources).to(device));
+        let mut target = codebook.shallow_clone();
+        let _ = target.index_copy_(0, &rows, &copies);
+    });
+    unused
+}
+
 /// Usage counts of each of `codes` prototypes from a vector of indices.
 pub fn usage_counts(indices: &Tensor, codes: usize) -> Vec<u64> {
     let counts = indices

@@ -3,7 +3,7 @@ use std::collections::BTreeSet;
 use rand::SeedableRng;
 use tch::{Device, Kind, Tensor};
 
-use super::reinit::{perplexity, reinit_underused, usage_counts};
+use super::reinit::{perplexity, reinit_underused, reinit_unused_as_copies, usage_counts};
 use super::*;
 use crate::config::{CodebookSection, DecoderInput};
 
@@ -172,6 +172,31 @@ fn reinit_replaces_exactly_the_underused_prototypes() {
     // Threshold 1 (level A) replaces only entirely unused prototypes.
     let replaced = reinit_underused(&codebook, &usage, 1, &candidates, &mut rng);
     assert_eq!(replaced, vec![3]);
+}
+
+#[test]
+fn maqs_reinit_copies_used_codes_into_unused_ones() {
+    let _guard = SEEDED.lock().unwrap_or_else(|e| e.into_inner());
+    tch::manual_seed(0);
+    let codebook = Tensor::randn([5, 3], (Kind::Double, Device::Cpu));
+    let before = codebook.copy();
+    let usage = [0, 4, 0, 0, 1];
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let replaced = reinit_unused_as_copies(&codebook, &usage, &mut rng);
+    assert_eq!(replaced, vec![0, 2, 3]);
+    for row in 0..5i64 {
+        let now = codebook.get(row);
+        if replaced.contains(&(row as usize)) {
+            assert!(
+                now.equal(&before.get(1)) || now.equal(&before.get(4)),
+                "row {row}"
+            );
+        } else {
+            assert!(now.equal(&before.get(row)), "row {row} untouched");
+        }
+    }
+    // Nothing used: nothing to copy from.
+    assert!(reinit_unused_as_copies(&codebook, &[0; 5], &mut rng).is_empty());
 }
 
 #[test]

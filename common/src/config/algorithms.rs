@@ -33,7 +33,9 @@ pub struct DiscreteSacConfig {
     pub target_subset: usize,
     /// LayerNorm after each hidden layer of the critics (reference RLPD).
     pub critic_layer_norm: bool,
-    /// Gradient steps per macro decision received (the UTD ratio; reference RLPD: 20).
+    /// Gradient steps per macro decision received (the UTD ratio). MAQ's code
+    /// runs 8 steps every 8th round of its 8 envs: 8 per 64 decisions, 0.125;
+    /// reference RLPD: 20.
     pub updates_per_decision: f64,
 }
 
@@ -52,7 +54,7 @@ impl Default for DiscreteSacConfig {
             critics: 2,
             target_subset: 2,
             critic_layer_norm: false,
-            updates_per_decision: 1.0,
+            updates_per_decision: 0.125,
         }
     }
 }
@@ -97,14 +99,45 @@ impl DiscreteSacConfig {
 pub struct RlpdConfig {
     /// Share of each batch drawn from the relabelled human windows (MAQ: half).
     pub human_fraction: f64,
+    /// What a relabelled human window stores besides s_t and its code.
+    pub human_transitions: HumanTransitions,
 }
 
 impl Default for RlpdConfig {
     fn default() -> Self {
         Self {
             human_fraction: 0.5,
+            human_transitions: HumanTransitions::Maq,
         }
     }
+}
+
+/// The semantics of the relabelled human windows, (s_t, code, reward, next
+/// state, done).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum HumanTransitions {
+    /// As MAQ's code pairs them, over the train demos concatenated (each without
+    /// its last step, as D4RL's `qlearning_dataset` gives them), so windows may
+    /// cross a demo's end. RLPD (`replay_buffer.py`): the one-step reward r_t,
+    /// s_{t+1}, done at a demo's last step. IQL (`iql_MAQ_trainer.py`): r_t + ...
+    /// + r_{t+H-1}, the next window's first state s_{t+1}, never done but the last.
+    Maq,
+    /// An online macro transition's: r_t + ... + r_{t+H-1}, s_{t+H}, never done,
+    /// windows inside one demo.
+    Macro,
+}
+
+/// How IQL's four networks are optimised.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum IqlOptimizer {
+    /// MAQ's: one loss V + (Q1 + Q2)/2 + policy + KL from the same parameters,
+    /// one Adam over all of them, one gradient-norm clip over all of them.
+    Joint,
+    /// An Adam per network, each clipped apart, the critics' target from the
+    /// value network after its step.
+    Separate,
 }
 
 impl RlpdConfig {
@@ -126,7 +159,8 @@ pub struct IqlConfig {
     pub temperature: f64,
     /// Advantage weights are clamped at this.
     pub max_weight: f64,
-    /// Global gradient-norm clip of every network.
+    /// Gradient-norm clip: over all four networks at once (`optimizer = "joint"`)
+    /// or of each network apart (`"separate"`).
     pub gradient_clip: f64,
     pub tau: f64,
     /// Updates on human data before any acting (MAQ: 1e6).
@@ -147,9 +181,18 @@ pub struct IqlConfig {
     pub prior_learning_rate: f64,
     /// Online replay capacity in macro transitions during fine-tuning. MAQ's IQL
     /// keeps one 500,000-transition buffer that also holds the human windows;
-    /// here those are kept apart, so all of it is online. (RLPD's and SAC's
-    /// replay is `train.replay_capacity`: MAQ's RLPD keeps only 10,000.)
+    /// with `shared_replay` so does this one, else those are kept apart and all
+    /// of it is online. (RLPD's and SAC's replay is `train.replay_capacity`:
+    /// MAQ's RLPD keeps only 10,000.)
     pub replay_capacity: usize,
+    /// The human windows and the online transitions in one ring of
+    /// `replay_capacity`, sampled uniformly, the oldest overwritten first (MAQ's:
+    /// after 494k online decisions no human window is left); off: the human
+    /// windows are kept apart and never overwritten.
+    pub shared_replay: bool,
+    /// What a relabelled human window stores.
+    pub human_transitions: HumanTransitions,
+    pub optimizer: IqlOptimizer,
 }
 
 impl Default for IqlConfig {
@@ -170,6 +213,9 @@ impl Default for IqlConfig {
             prior_batch_size: 32,
             prior_learning_rate: 1e-3,
             replay_capacity: 500_000,
+            shared_replay: true,
+            human_transitions: HumanTransitions::Maq,
+            optimizer: IqlOptimizer::Joint,
         }
     }
 }

@@ -16,6 +16,7 @@
 
 mod algorithms;
 mod overrides;
+mod protocol;
 mod sections;
 mod validate;
 
@@ -26,12 +27,17 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 pub use algorithms::*;
+pub use protocol::{PresetRow, Protocol, PRESET_ROWS};
 pub use sections::*;
 
 /// A kind of run with its own configuration file.
 pub trait RunKind: Serialize + DeserializeOwned + Default {
     /// The name used by `himaq config show --kind NAME`.
     const NAME: &'static str;
+
+    /// Where the protocol preset is named (`train.protocol`; `protocol` for a
+    /// pretraining run).
+    const PROTOCOL_KEY: &'static [&'static str];
 
     /// Checks every value against its allowed range.
     fn validate(&self) -> Result<(), ConfigError>;
@@ -41,6 +47,8 @@ pub trait RunKind: Serialize + DeserializeOwned + Default {
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PretrainConfig {
+    /// The preset the codebook keys start from (see [`Protocol`]).
+    pub protocol: Protocol,
     pub run: RunSection,
     pub data: DataSection,
     pub codebook: CodebookSection,
@@ -49,6 +57,7 @@ pub struct PretrainConfig {
 
 impl RunKind for PretrainConfig {
     const NAME: &'static str = "pretrain";
+    const PROTOCOL_KEY: &'static [&'static str] = &["protocol"];
 
     fn validate(&self) -> Result<(), ConfigError> {
         self.run.validate()?;
@@ -78,6 +87,7 @@ pub struct TrainConfig {
 
 impl RunKind for TrainConfig {
     const NAME: &'static str = "train";
+    const PROTOCOL_KEY: &'static [&'static str] = &["train", "protocol"];
 
     fn validate(&self) -> Result<(), ConfigError> {
         self.run.validate()?;
@@ -135,15 +145,19 @@ pub enum ConfigError {
     },
 }
 
-/// Resolves defaults, then `file`, then `overrides`, and validates the result.
+/// Resolves defaults, then the protocol's preset, then `file`, then `overrides`,
+/// and validates the result.
 pub fn resolve<C: RunKind>(file: Option<&Path>, overrides: &[String]) -> Result<C, ConfigError> {
-    let mut table = match file {
+    let mut user = match file {
         Some(path) => read_table(path)?,
         None => toml::Table::new(),
     };
     for item in overrides {
-        overrides::apply(&mut table, item)?;
+        overrides::apply(&mut user, item)?;
     }
+    let defaults = toml::Table::try_from(C::default()).expect("defaults serialise to TOML");
+    let mut table = protocol::preset_table(protocol_of::<C>(&user)?, &defaults);
+    protocol::merge(&mut table, user);
     let config: C = serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(|err| {
         let key = err.path().to_string();
         ConfigError::Invalid {
@@ -162,6 +176,27 @@ pub fn resolve<C: RunKind>(file: Option<&Path>, overrides: &[String]) -> Result<
 /// The resolved configuration as TOML, the form written into run folders.
 pub fn to_toml<C: RunKind>(config: &C) -> String {
     toml::to_string_pretty(config).expect("configuration serialises to TOML")
+}
+
+/// The protocol a user table names (the default when it names none).
+fn protocol_of<C: RunKind>(user: &toml::Table) -> Result<Protocol, ConfigError> {
+    let (last, parents) = C::PROTOCOL_KEY.split_last().expect("a key");
+    let mut table = user;
+    for part in parents {
+        match table.get(*part).and_then(|v| v.as_table()) {
+            Some(inner) => table = inner,
+            None => return Ok(Protocol::default()),
+        }
+    }
+    match table.get(*last) {
+        None => Ok(Protocol::default()),
+        Some(value) => Protocol::deserialize(value.clone()).map_err(|_| ConfigError::Invalid {
+            key: C::PROTOCOL_KEY.join("."),
+            message: format!(
+                "{value} is not a protocol: \"paper\" (MAQ's code, the default) or \"ours\""
+            ),
+        }),
+    }
 }
 
 fn read_table(path: &Path) -> Result<toml::Table, ConfigError> {

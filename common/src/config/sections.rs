@@ -34,6 +34,9 @@ pub struct RunSection {
     /// on one takes a microcode assist: 5% subnormals made an Adam pass 11x
     /// slower there. Off: IEEE gradual underflow, libtorch's default.
     pub flush_denormals: bool,
+    /// How fresh networks' linear layers are initialised (policy, critics, value,
+    /// behaviour prior, the VQ-VAE's encoder and decoder).
+    pub init: NetworkInit,
 }
 
 impl Default for RunSection {
@@ -46,6 +49,7 @@ impl Default for RunSection {
             torch_threads: 0,
             parallel_update: true,
             flush_denormals: true,
+            init: NetworkInit::Pytorch,
         }
     }
 }
@@ -54,6 +58,19 @@ impl RunSection {
     pub(super) fn validate(&self) -> Result<(), ConfigError> {
         in_range("run.torch_threads", self.torch_threads, 0, 1024)
     }
+}
+
+/// Initialisation of linear layers (biases are U(-1/sqrt(fan_in), 1/sqrt(fan_in))
+/// under both).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum NetworkInit {
+    /// PyTorch's `nn.Linear` default, as MAQ's networks: weights
+    /// U(-1/sqrt(fan_in), 1/sqrt(fan_in)).
+    Pytorch,
+    /// tch's default: Kaiming uniform for ReLU, weights
+    /// U(-sqrt(6/fan_in), sqrt(6/fan_in)), 2.4x wider.
+    Tch,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -78,7 +95,9 @@ pub struct DataSection {
     pub assets: Option<PathBuf>,
     /// Fraction of trajectories in the train split (the rest is the test split).
     pub train_fraction: f64,
-    /// MAQ's windows that run across episode boundaries (off: windows stay inside one).
+    /// The codebook's windows over the demos concatenated, so that some run
+    /// across a demo's end, as MAQ's `VQVAE/dataset.py` builds them (off: windows
+    /// stay inside one demo, the tail shorter than H dropped).
     pub cross_episode_windows: bool,
 }
 
@@ -88,7 +107,7 @@ impl Default for DataSection {
             demos: None,
             assets: None,
             train_fraction: 0.9,
-            cross_episode_windows: false,
+            cross_episode_windows: true,
         }
     }
 }
@@ -130,6 +149,24 @@ pub struct CodebookSection {
     pub codebook_weight: f64,
     pub decoder_input: DecoderInput,
     pub precision: Precision,
+    /// Whose rules a single-level codebook (MAQ, `levels = 1`) follows: its
+    /// initialisation and its dead-code reinitialisation. HiMAQ's two levels
+    /// always follow the HiMAQ paper's.
+    pub single_level_rules: SingleLevelRules,
+}
+
+/// The initialisation and reinitialisation of MAQ's one codebook.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SingleLevelRules {
+    /// MAQ's code (`VQVAE/modules.py`, `VQVAE/vqvae_train.py`): codes drawn from
+    /// U(-1/K, 1/K); every `reinit_every_epochs`, codes unused in the test
+    /// split's usage (the first window of each test batch, as MAQ counts it)
+    /// become copies of used ones, drawn by usage.
+    Maq,
+    /// The HiMAQ paper's level-1 rules applied to the one codebook: codes from a
+    /// standard normal, under-used codes resampled from recent encoder outputs.
+    Himaq,
 }
 
 impl Default for CodebookSection {
@@ -152,6 +189,7 @@ impl Default for CodebookSection {
             codebook_weight: 1.0,
             decoder_input: DecoderInput::Action,
             precision: Precision::Float64,
+            single_level_rules: SingleLevelRules::Maq,
         }
     }
 }
@@ -220,6 +258,8 @@ pub enum Precision {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrainSection {
+    /// The preset the other keys start from (see [`super::Protocol`]).
+    pub protocol: super::Protocol,
     pub algo: Algorithm,
     /// Budget in macro decisions (MAQ counts these: 1e6).
     pub macro_decisions: u64,
@@ -229,8 +269,16 @@ pub struct TrainSection {
     /// Discount per macro decision.
     pub gamma: f64,
     pub checkpoint_every_minutes: f64,
+    /// Macro decisions between evaluation rounds (MAQ: 10,000).
     pub eval_every_decisions: u64,
+    /// Deterministic episodes per evaluation round (MAQ: 10).
     pub eval_episodes: usize,
+    /// What makes a round's policy the best checkpoint.
+    pub select_by: Selection,
+    /// The start states of evaluation rounds.
+    pub eval_seeds: EvalSeeds,
+    /// What a time-limit end is to the critics.
+    pub time_limit: TimeLimitEnd,
     /// Uniformly random codes before the policy acts (RLPD's warm-up: 8,000).
     pub warmup_decisions: u64,
     /// Online replay capacity of RLPD and SAC in macro transitions (MAQ's RLPD:
@@ -241,6 +289,38 @@ pub struct TrainSection {
     /// The codes the policy chooses among: the alpha*K subaction codes (HiMAQ's
     /// coarse-to-fine path) or, the paper's ablation, the K action codes.
     pub policy_over: PolicyOver,
+}
+
+/// The rule that picks the best round (ties go to the earlier round).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Selection {
+    /// The highest mean return (MAQ's `human_similarity/utils.py`).
+    Return,
+    /// The highest success by D4RL's rule, then return.
+    SuccessD4rl,
+    /// The highest success at the final step, then return.
+    SuccessFinal,
+}
+
+/// Which episodes an evaluation round plays.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EvalSeeds {
+    /// New start states every round, as MAQ's unseeded evaluation env gives.
+    Fresh,
+    /// The same start states every round.
+    Fixed,
+}
+
+/// What a transition that ends at the time limit (200 steps; pen 100) stores.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TimeLimitEnd {
+    /// A terminal: no bootstrap past it (gym's `done`, as MAQ stores it).
+    Terminal,
+    /// Not a terminal: targets bootstrap through it.
+    Bootstrap,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -255,13 +335,17 @@ pub enum PolicyOver {
 impl Default for TrainSection {
     fn default() -> Self {
         Self {
+            protocol: super::Protocol::Paper,
             algo: Algorithm::Rlpd,
             macro_decisions: 1_000_000,
             pretrained: None,
             gamma: 0.99,
             checkpoint_every_minutes: 10.0,
-            eval_every_decisions: 50_000,
+            eval_every_decisions: 10_000,
             eval_episodes: 10,
+            select_by: Selection::Return,
+            eval_seeds: EvalSeeds::Fresh,
+            time_limit: TimeLimitEnd::Terminal,
             warmup_decisions: 8_000,
             replay_capacity: 10_000,
             hidden_dim: 256,

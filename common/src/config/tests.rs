@@ -137,3 +137,97 @@ fn shipped_config_files_hold_the_defaults() {
     let train: TrainConfig = resolve(Some(&root.join("train.toml")), &[]).unwrap();
     assert_eq!(train, TrainConfig::default());
 }
+
+/// A preset row's value in a resolved configuration, as TOML.
+fn value_of<C: RunKind>(cfg: &C, key: &str) -> Option<toml::Value> {
+    let table = toml::Table::try_from(cfg).unwrap();
+    let (section, name) = key.split_once('.').unwrap();
+    table.get(section)?.get(name).cloned()
+}
+
+fn same(a: &toml::Value, preset: &str) -> bool {
+    let b = protocol::parse_toml_value(preset);
+    match (a.as_float(), b.as_float()) {
+        (Some(x), Some(y)) => x == y,
+        _ => a == &b,
+    }
+}
+
+#[test]
+fn the_defaults_are_the_paper_protocol_and_ours_sets_every_row() {
+    let paper = TrainConfig::default();
+    assert_eq!(paper.train.protocol, Protocol::Paper);
+    let ours: TrainConfig = resolve(None, &["train.protocol=ours".into()]).unwrap();
+    for row in PRESET_ROWS {
+        let (p, o) = (
+            value_of(&paper, row.key).unwrap(),
+            value_of(&ours, row.key).unwrap(),
+        );
+        assert!(
+            same(&p, row.paper),
+            "{}: default {p}, paper {}",
+            row.key,
+            row.paper
+        );
+        assert!(
+            same(&o, row.ours),
+            "{}: ours gives {o}, not {}",
+            row.key,
+            row.ours
+        );
+    }
+    assert_eq!(ours.sac.updates_per_decision, 1.0);
+    assert_eq!(paper.sac.updates_per_decision, 0.125);
+    // A pretraining run takes the rows it has.
+    let pretrain: PretrainConfig = resolve(None, &["protocol=ours".into()]).unwrap();
+    assert_eq!(pretrain.run.init, NetworkInit::Tch);
+    assert!(!pretrain.data.cross_episode_windows);
+    assert_eq!(
+        pretrain.codebook.single_level_rules,
+        SingleLevelRules::Himaq
+    );
+}
+
+#[test]
+fn a_row_switched_alone_wins_over_the_preset_and_round_trips() {
+    let cfg: TrainConfig = resolve(
+        None,
+        &[
+            "train.time_limit=bootstrap".into(),
+            "sac.critic_layer_norm=true".into(),
+        ],
+    )
+    .unwrap();
+    assert_eq!(cfg.train.protocol, Protocol::Paper);
+    assert_eq!(cfg.train.time_limit, TimeLimitEnd::Bootstrap);
+    assert_eq!(cfg.sac.updates_per_decision, 0.125);
+    let ours: TrainConfig = resolve(
+        None,
+        &[
+            "train.protocol=ours".into(),
+            "train.select_by=return".into(),
+        ],
+    )
+    .unwrap();
+    assert_eq!(ours.train.select_by, Selection::Return);
+    assert_eq!(ours.train.time_limit, TimeLimitEnd::Bootstrap);
+    // A run folder's config.toml resolves to the same configuration.
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("config.toml");
+    for c in [&cfg, &ours] {
+        fs::write(&file, to_toml(c)).unwrap();
+        let back: TrainConfig = resolve(Some(&file), &[]).unwrap();
+        assert_eq!(&back, c);
+    }
+}
+
+#[test]
+fn an_unknown_protocol_names_the_key() {
+    let err = resolve::<TrainConfig>(None, &["train.protocol=faithful".into()]).unwrap_err();
+    assert!(err.to_string().contains("train.protocol"), "{err}");
+    assert!(err.to_string().contains("\"ours\""), "{err}");
+    let err = resolve::<PretrainConfig>(None, &["protocol=3".into()]).unwrap_err();
+    assert!(err.to_string().contains("`protocol`"), "{err}");
+    let err = resolve::<TrainConfig>(None, &["train.select_by=success".into()]).unwrap_err();
+    assert!(err.to_string().contains("train.select_by"), "{err}");
+}

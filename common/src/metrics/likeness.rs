@@ -93,11 +93,6 @@ pub fn distances(
     Ok(out)
 }
 
-/// Pooled seed std of per-task stds, as the paper aggregates: sqrt(mean s_i^2).
-pub fn pooled_std(stds: &[f64]) -> f64 {
-    (stds.iter().map(|s| s * s).sum::<f64>() / stds.len().max(1) as f64).sqrt()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -149,7 +144,6 @@ mod tests {
             (s.wd_a - 4.0 / 3.0).abs() < 1e-12,
             "better than human scores above 1"
         );
-        assert!((pooled_std(&[0.3, 0.4]) - (0.125f64).sqrt()).abs() < 1e-12);
     }
 
     #[test]

@@ -5,8 +5,10 @@
 //! reproduces the `fastdtw` package (the MAQ authors' choice), both with a
 //! Euclidean point cost; the exact earth mover's distance between point sets
 //! ([`emd`]) with MAQ's standardisation; and in [`likeness`], the four distances
-//! of an episode to the test demos and their normalised scores.
+//! of an episode to the test demos and their normalised scores; in
+//! [`aggregate`], statistics over seeds for results tables.
 
+pub mod aggregate;
 mod dtw;
 mod emd;
 pub mod likeness;

@@ -19,7 +19,7 @@
 
 use std::collections::HashMap;
 
-use himaq_common::config::DiscreteSacConfig;
+use himaq_common::config::{DiscreteSacConfig, NetworkInit};
 use himaq_common::policy::PolicyNet;
 use rand::seq::index::sample;
 use rand_chacha::ChaCha8Rng;
@@ -54,11 +54,14 @@ pub struct DiscreteSac {
 }
 
 impl DiscreteSac {
+    /// `actor` comes initialised; the critics are made here and initialised as
+    /// `init` says, the target critics copied from them.
     pub fn new(
         cfg: &DiscreteSacConfig,
         human_fraction: f64,
         gamma: f64,
         actor: PolicyNet,
+        init: NetworkInit,
         device: Device,
     ) -> Self {
         let (obs_dim, codes) = (actor.obs_dim, actor.codes);
@@ -74,6 +77,7 @@ impl DiscreteSac {
             )
         };
         let critics = make_critics();
+        himaq_common::nets::initialise(&critics.vs, init);
         let mut target_critics = make_critics();
         target_critics
             .vs
@@ -153,32 +157,9 @@ impl DiscreteSac {
             Batch::concat(online_part, data.human.sample(human, rng, device))
         })
     }
-}
 
-/// min over a random subset of the target critics: (B x codes).
-fn target_minimum(
-    targets: &CriticEnsemble,
-    next_states: &Tensor,
-    subset: usize,
-    rng: &mut ChaCha8Rng,
-) -> Tensor {
-    let all = targets.forward(next_states);
-    let n = targets.len();
-    let chosen = if subset < n {
-        let picked: Vec<i64> = sample(rng, n, subset)
-            .into_iter()
-            .map(|i| i as i64)
-            .collect();
-        all.index_select(0, &Tensor::from_slice(&picked).to(all.device()))
-    } else {
-        all
-    };
-    chosen.amin(0, false)
-}
-
-impl Algorithm for DiscreteSac {
-    fn update(&mut self, data: &Data<'_>, rng: &mut ChaCha8Rng) -> Option<UpdateStats> {
-        let b = self.sample(data, rng)?;
+    /// One update on a given batch (online rows first, then human rows).
+    pub fn update_on(&mut self, b: &Batch, rng: &mut ChaCha8Rng) -> UpdateStats {
         let alpha = self.temperature();
         let parallel = self.parallel;
 
@@ -334,7 +315,35 @@ impl Algorithm for DiscreteSac {
             ("temperature", alpha),
         ];
         stats.extend(extra);
-        Some(UpdateStats(stats))
+        UpdateStats(stats)
+    }
+}
+
+/// min over a random subset of the target critics: (B x codes).
+fn target_minimum(
+    targets: &CriticEnsemble,
+    next_states: &Tensor,
+    subset: usize,
+    rng: &mut ChaCha8Rng,
+) -> Tensor {
+    let all = targets.forward(next_states);
+    let n = targets.len();
+    let chosen = if subset < n {
+        let picked: Vec<i64> = sample(rng, n, subset)
+            .into_iter()
+            .map(|i| i as i64)
+            .collect();
+        all.index_select(0, &Tensor::from_slice(&picked).to(all.device()))
+    } else {
+        all
+    };
+    chosen.amin(0, false)
+}
+
+impl Algorithm for DiscreteSac {
+    fn update(&mut self, data: &Data<'_>, rng: &mut ChaCha8Rng) -> Option<UpdateStats> {
+        let b = self.sample(data, rng)?;
+        Some(self.update_on(&b, rng))
     }
 
     fn updates_per_decision(&self) -> f64 {

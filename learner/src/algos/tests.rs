@@ -9,7 +9,7 @@
 
 use std::collections::HashMap;
 
-use himaq_common::config::{DiscreteSacConfig, IqlConfig};
+use himaq_common::config::{DiscreteSacConfig, IqlConfig, IqlOptimizer, NetworkInit};
 use himaq_common::policy::PolicyNet;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -147,7 +147,14 @@ fn discrete_sac_learns_the_bootstrapped_path() {
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let online = random_data(512, &mut rng);
     let empty = Replay::new(1, 2);
-    let mut sac = DiscreteSac::new(&sac_config(), 0.0, 0.99, seeded_policy(), Device::Cpu);
+    let mut sac = DiscreteSac::new(
+        &sac_config(),
+        0.0,
+        0.99,
+        seeded_policy(),
+        NetworkInit::Pytorch,
+        Device::Cpu,
+    );
     let stats: HashMap<_, _> = train(&mut sac, &online, &empty, 1500, &mut rng)
         .0
         .into_iter()
@@ -194,17 +201,39 @@ fn rlpd_batches_are_half_human() {
         next_state: &A,
         terminal: true,
     });
-    let mut rlpd = DiscreteSac::new(&sac_config(), 0.5, 0.99, seeded_policy(), Device::Cpu);
+    // A temperature that keeps A's policy from collapsing onto code 2 (which the
+    // critics first value highly there, from B) before Q(A, 0) is learnt.
+    let cfg = DiscreteSacConfig {
+        temperature: 0.1,
+        ..sac_config()
+    };
+    let mut rlpd = DiscreteSac::new(
+        &cfg,
+        0.5,
+        0.99,
+        seeded_policy(),
+        NetworkInit::Pytorch,
+        Device::Cpu,
+    );
     train(&mut rlpd, &online, &human, 1500, &mut rng);
     assert_eq!(greedy(rlpd.policy(), &B), 2);
     assert_eq!(greedy(rlpd.policy(), &A), 0);
-    // The same online data without the human half gives no reason to prefer 0.
-    let mut sac = DiscreteSac::new(&sac_config(), 0.0, 0.99, seeded_policy(), Device::Cpu);
-    train(&mut sac, &online, &human, 300, &mut rng);
-    assert_eq!(
-        greedy(sac.policy(), &A),
-        3,
-        "online-only SAC sees only code 3"
+    let through_b = q_of(&rlpd, &A, 0);
+    assert!((through_b - 0.99).abs() < 0.05, "Q(A, 0) = {through_b}");
+    // The same online data without the human half gives no reason to value 0.
+    let mut sac = DiscreteSac::new(
+        &cfg,
+        0.0,
+        0.99,
+        seeded_policy(),
+        NetworkInit::Pytorch,
+        Device::Cpu,
+    );
+    train(&mut sac, &online, &human, 1500, &mut rng);
+    let unseen = q_of(&sac, &A, 0);
+    assert!(
+        unseen < 0.5,
+        "online-only SAC sees only code 3, yet Q(A, 0) = {unseen}"
     );
 }
 
@@ -220,18 +249,27 @@ fn reference_rlpd_options_run() {
         learn_temperature: true,
         ..sac_config()
     };
-    let mut sac = DiscreteSac::new(&cfg, 0.5, 0.99, seeded_policy(), Device::Cpu);
+    let mut sac = DiscreteSac::new(
+        &cfg,
+        0.5,
+        0.99,
+        seeded_policy(),
+        NetworkInit::Pytorch,
+        Device::Cpu,
+    );
     train(&mut sac, &online, &online, 400, &mut rng);
     assert_eq!(greedy(sac.policy(), &B), 2);
 }
 
-/// IQL for the chain: expectile 0.9 (see below), fast targets.
+/// IQL for the chain: expectile 0.9 (see below), fast targets, the data as
+/// human windows kept apart from online replay.
 fn chain_iql_config(prior_kl_coefficient: f64) -> IqlConfig {
     IqlConfig {
         batch_size: 64,
         tau: 0.05,
         expectile: 0.9,
         prior_kl_coefficient,
+        shared_replay: false,
         ..Default::default()
     }
 }
@@ -247,11 +285,52 @@ fn iql_extracts_the_best_data_code() {
     // expectile 0.9, V(B) = 0.75 and the path through B wins.
     // The behaviour prior of random codes is uniform and would only blunt what
     // this test looks at; `the_behaviour_prior_holds_iqls_policy_back` covers it.
-    let cfg = chain_iql_config(0.0);
-    let mut iql = Iql::new(&cfg, 0.99, seeded_policy(), Device::Cpu);
-    train(&mut iql, &empty, &human, 2500, &mut rng);
-    assert_terminal_values(&iql);
-    assert_eq!(greedy(iql.policy(), &B), 2);
+    for optimizer in [IqlOptimizer::Separate, IqlOptimizer::Joint] {
+        let cfg = IqlConfig {
+            optimizer,
+            ..chain_iql_config(0.0)
+        };
+        let mut iql = Iql::new(
+            &cfg,
+            0.99,
+            seeded_policy(),
+            NetworkInit::Pytorch,
+            Device::Cpu,
+        );
+        train(&mut iql, &empty, &human, 2500, &mut rng);
+        assert_terminal_values(&iql);
+        assert_eq!(greedy(iql.policy(), &B), 2, "{optimizer:?}");
+        assert_eq!(greedy(iql.policy(), &A), 0, "{optimizer:?}");
+    }
+}
+
+/// MAQ's one ring: batches come from the online replay alone, which holds the
+/// human windows; without any, there is nothing to batch.
+#[test]
+fn shared_replay_iql_batches_from_the_one_ring() {
+    let _guard = crate::torch_rng_lock();
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let human = random_data(512, &mut rng);
+    let empty = Replay::new(1, 2);
+    let cfg = IqlConfig {
+        shared_replay: true,
+        ..chain_iql_config(0.0)
+    };
+    let mut iql = Iql::new(
+        &cfg,
+        0.99,
+        seeded_policy(),
+        NetworkInit::Pytorch,
+        Device::Cpu,
+    );
+    let data = Data {
+        online: &empty,
+        human: &human,
+    };
+    assert!(iql.update(&data, &mut rng).is_none());
+    let mut ring = Replay::new(1024, 2);
+    ring.extend_from(&human);
+    train(&mut iql, &ring, &empty, 2500, &mut rng);
     assert_eq!(greedy(iql.policy(), &A), 0);
 }
 
@@ -277,7 +356,13 @@ fn the_behaviour_prior_holds_iqls_policy_back() {
             prior_epochs: 20,
             ..chain_iql_config(coefficient)
         };
-        let mut iql = Iql::new(&cfg, 0.99, seeded_policy(), Device::Cpu);
+        let mut iql = Iql::new(
+            &cfg,
+            0.99,
+            seeded_policy(),
+            NetworkInit::Pytorch,
+            Device::Cpu,
+        );
         let stats: HashMap<_, _> = train(&mut iql, &empty, &human, 1500, &mut rng)
             .0
             .into_iter()
@@ -319,24 +404,32 @@ fn the_behaviour_prior_holds_iqls_policy_back() {
 #[test]
 fn iql_state_with_the_prior_round_trips() {
     let _guard = crate::torch_rng_lock();
-    let cfg = IqlConfig {
-        batch_size: 32,
-        prior_epochs: 3,
-        ..Default::default()
-    };
-    let run = |stop_at: Option<usize>| -> Vec<(String, Tensor)> {
-        let mut rng = ChaCha8Rng::seed_from_u64(7);
-        let human = random_data(128, &mut rng);
-        let empty = Replay::new(1, 2);
-        let new = |policy| Iql::new(&cfg, 0.99, policy, Device::Cpu);
-        train_with_a_resume(new, &empty, &human, 30, stop_at, &mut rng).state_tensors()
-    };
-    let (straight, resumed) = (run(None), run(Some(11)));
-    assert!(straight.iter().any(|(name, _)| name.starts_with("prior.")));
-    assert_eq!(straight.len(), resumed.len());
-    for ((name, a), (other, b)) in straight.iter().zip(&resumed) {
-        assert_eq!(name, other);
-        assert!(a.equal(b), "{name} differs after the resume");
+    for optimizer in [IqlOptimizer::Joint, IqlOptimizer::Separate] {
+        let cfg = IqlConfig {
+            batch_size: 32,
+            prior_epochs: 3,
+            optimizer,
+            shared_replay: false,
+            ..Default::default()
+        };
+        let run = |stop_at: Option<usize>| -> Vec<(String, Tensor)> {
+            let mut rng = ChaCha8Rng::seed_from_u64(7);
+            let human = random_data(128, &mut rng);
+            let empty = Replay::new(1, 2);
+            let new = |policy| Iql::new(&cfg, 0.99, policy, NetworkInit::Pytorch, Device::Cpu);
+            train_with_a_resume(new, &empty, &human, 30, stop_at, &mut rng).state_tensors()
+        };
+        let (straight, resumed) = (run(None), run(Some(11)));
+        assert!(straight.iter().any(|(name, _)| name.starts_with("prior.")));
+        let joint = straight
+            .iter()
+            .any(|(name, _)| name.starts_with("iql_opt."));
+        assert_eq!(joint, optimizer == IqlOptimizer::Joint);
+        assert_eq!(straight.len(), resumed.len());
+        for ((name, a), (other, b)) in straight.iter().zip(&resumed) {
+            assert_eq!(name, other);
+            assert!(a.equal(b), "{optimizer:?}: {name} differs after the resume");
+        }
     }
 }
 
@@ -346,7 +439,16 @@ fn state_round_trips_and_training_continues_identically() {
     let run = |stop_at: Option<usize>| -> Vec<f32> {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let online = random_data(256, &mut rng);
-        let new = |policy| DiscreteSac::new(&sac_config(), 0.5, 0.99, policy, Device::Cpu);
+        let new = |policy| {
+            DiscreteSac::new(
+                &sac_config(),
+                0.5,
+                0.99,
+                policy,
+                NetworkInit::Pytorch,
+                Device::Cpu,
+            )
+        };
         train_with_a_resume(new, &online, &online, 40, stop_at, &mut rng)
             .policy()
             .flat_params()
@@ -374,8 +476,15 @@ fn parallel_updates_equal_serial_ones_bit_for_bit() {
             let mut rng = ChaCha8Rng::seed_from_u64(3);
             let online = random_data(256, &mut rng);
             let human = random_data(128, &mut rng);
-            let mut sac = DiscreteSac::new(&cfg, 0.5, 0.99, seeded_policy(), Device::Cpu)
-                .with_parallel(parallel);
+            let mut sac = DiscreteSac::new(
+                &cfg,
+                0.5,
+                0.99,
+                seeded_policy(),
+                NetworkInit::Pytorch,
+                Device::Cpu,
+            )
+            .with_parallel(parallel);
             train(&mut sac, &online, &human, 30, &mut rng);
             sac.state_tensors()
         };
@@ -394,12 +503,21 @@ fn parallel_updates_equal_serial_ones_bit_for_bit() {
             let mut rng = ChaCha8Rng::seed_from_u64(4);
             let online = random_data(256, &mut rng);
             let human = random_data(128, &mut rng);
+            // The separate optimizers are what runs on two threads.
             let cfg = IqlConfig {
                 critic_layer_norm: layer_norm,
+                optimizer: IqlOptimizer::Separate,
+                shared_replay: false,
                 ..Default::default()
             };
-            let mut iql =
-                Iql::new(&cfg, 0.99, seeded_policy(), Device::Cpu).with_parallel(parallel);
+            let mut iql = Iql::new(
+                &cfg,
+                0.99,
+                seeded_policy(),
+                NetworkInit::Pytorch,
+                Device::Cpu,
+            )
+            .with_parallel(parallel);
             train(&mut iql, &online, &human, 30, &mut rng);
             iql.state_tensors()
         };

@@ -113,6 +113,18 @@ pub fn run(
             cfg.train.algo.name()
         )));
     }
+    if cfg.train.algo == AlgorithmName::Iql && cfg.iql.shared_replay && !resume {
+        // MAQ's IQL: one ring holds the human windows, then the online
+        // transitions, which overwrite the windows once it is full.
+        if human.len() >= online.capacity() {
+            return Err(LearnerError::NoData(format!(
+                "iql.replay_capacity = {} cannot hold the {} human windows and any online transition",
+                online.capacity(),
+                human.len()
+            )));
+        }
+        online.extend_from(human);
+    }
     let mut book = Bookkeeping::open(cfg, run_dir, checkpoints, st.elapsed_s)?;
     let node = transport::node("learner")?;
     let transitions = transport::TransitionReceiver::new(&node, run_id, &shape)?;
@@ -186,7 +198,7 @@ pub fn run(
                 Ok(t) => {
                     take_transition(&t, &mut st, &mut streams, &mut interval);
                     if !t.flags.unstable {
-                        online.push(&t);
+                        online.push(&t, cfg.train.time_limit);
                         watch.see_reward(t.reward);
                     }
                 }
@@ -252,7 +264,9 @@ pub fn run(
             .is_some_and(|r| r.complete() || evaluation_due)
         {
             let done = round.take().expect("a round in progress");
-            if let Some(result) = close_round(done, &book.checkpoints, algo, &mut st)? {
+            if let Some(result) =
+                close_round(done, cfg.train.select_by, &book.checkpoints, algo, &mut st)?
+            {
                 interval.evaluation = Some(result);
             }
         }
@@ -307,6 +321,7 @@ fn start_state(
             next_evaluation_at: cfg.train.eval_every_decisions,
             best: None,
             evaluations: Vec::new(),
+            rounds_opened: 0,
             next_generation: 0,
             elapsed_s: 0.0,
         };
@@ -496,6 +511,7 @@ fn take_transition(
 /// Scores a finished (or cut short) evaluation round and keeps the best policy.
 fn close_round(
     done: Round,
+    rule: himaq_common::config::Selection,
     checkpoints: &Path,
     algo: &dyn Algorithm,
     st: &mut LoopState,
@@ -510,7 +526,7 @@ fn close_round(
         "evaluation at {} decisions: success {:.2} (D4RL), {:.2} (final step), return {:.1} over {} episodes",
         result.macro_decisions, result.success_d4rl, result.success_final, result.mean_return, result.episodes
     );
-    if st.best.as_ref().is_none_or(|best| result.beats(best)) {
+    if st.best.as_ref().is_none_or(|best| result.beats(best, rule)) {
         checkpoint::save_best(checkpoints, algo.policy(), &done.params, &result)?;
         st.best = Some(result.clone());
     }
@@ -527,6 +543,13 @@ fn open_round(
     st: &mut LoopState,
 ) -> Result<Round, LearnerError> {
     let params = algo.policy().flat_params();
+    let seeds = himaq_common::seeds::selection_round(
+        cfg.run.seed,
+        st.rounds_opened,
+        cfg.train.eval_episodes as u64,
+        cfg.train.eval_seeds == himaq_common::config::EvalSeeds::Fresh,
+    );
+    st.rounds_opened += 1;
     let shares = evaluation::shares(cfg.train.eval_episodes, cfg.runtime.actors);
     for (actor, &n) in shares.iter().enumerate() {
         if n > 0 {
@@ -534,6 +557,7 @@ fn open_round(
                 command: Control::EVALUATE,
                 target: actor as u32,
                 argument: n,
+                first_seed: seeds.first,
                 nonce: 0,
             })?;
         }
@@ -542,7 +566,7 @@ fn open_round(
         st.counters.macro_decisions,
         st.counters.weights_version,
         params,
-        cfg.train.eval_episodes as u64,
+        seeds,
     );
     while st.next_evaluation_at <= st.counters.macro_decisions {
         st.next_evaluation_at += cfg.train.eval_every_decisions;
