@@ -5,5 +5,5 @@ pub mod bench;
 pub mod env;
 pub mod macro_actor;
 pub mod mujoco;
-pub mod replay;
+pub mod resimulate;
 pub mod rollout;

@@ -3,7 +3,7 @@
 //! the episode ends), and return the macro transition.
 
 use himaq_common::codebook::MacroVqVae;
-use himaq_common::messages::{EpisodeSummary, Transition, TransitionFlags};
+use himaq_common::messages::{EpisodeId, EpisodeSummary, Transition, TransitionFlags};
 use himaq_common::policy::PolicyNet;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -21,7 +21,10 @@ pub struct MacroActor {
     pub policy: PolicyNet,
     pub policy_version: u64,
     rng: ChaCha8Rng,
-    episode_index: u64,
+    /// This process's generation (how many times this actor was restarted)
+    /// and its current episode's number in it.
+    generation: u64,
+    episode_number: u64,
     macro_step: u32,
     episode_return: f64,
     pub env_steps: u64,
@@ -52,7 +55,8 @@ impl MacroActor {
             policy,
             policy_version: 0,
             rng: ChaCha8Rng::seed_from_u64(derive_seed(&[run_seed, u64::from(actor_id), u64::MAX])),
-            episode_index: 0,
+            generation: 0,
+            episode_number: 0,
             macro_step: 0,
             episode_return: 0.0,
             env_steps: 0,
@@ -63,21 +67,21 @@ impl MacroActor {
         actor
     }
 
-    /// The current episode's id: the actor id in the top bits, the episode number
-    /// below (a restarted actor continues numbering via `set_episode_index`).
-    pub fn episode_id(&self) -> u64 {
-        u64::from(self.actor_id) << 40 | self.episode_index
+    /// The current episode's id.
+    pub fn episode_id(&self) -> EpisodeId {
+        EpisodeId::new(self.actor_id, self.generation, self.episode_number)
     }
 
-    /// Continues numbering episodes from `index` (a restarted actor starts past
-    /// its predecessor's episodes so that ids never repeat).
-    pub fn set_episode_index(&mut self, index: u64) {
-        self.episode_index = index;
+    /// Numbers episodes from the start of `generation` (a restarted actor is the
+    /// next generation, so that ids never repeat).
+    pub fn start_generation(&mut self, generation: u64) {
+        self.generation = generation;
+        self.episode_number = 0;
         self.start_episode();
     }
 
     fn start_episode(&mut self) {
-        let seed = derive_seed(&[self.run_seed, u64::from(self.actor_id), self.episode_index]);
+        let seed = derive_seed(&[self.run_seed, self.episode_id().0]);
         self.env.reset(Some(seed));
         self.macro_step = 0;
         self.episode_return = 0.0;
@@ -135,7 +139,7 @@ impl MacroActor {
         self.macro_steps += 1;
         let transition = Transition {
             actor_id: self.actor_id,
-            episode_id: self.episode_id(),
+            episode_id: self.episode_id().0,
             step: self.macro_step,
             code: code as u32,
             policy_version: self.policy_version,
@@ -152,7 +156,7 @@ impl MacroActor {
             let summary = EpisodeSummary {
                 actor_id: self.actor_id,
                 evaluation: u32::from(deterministic),
-                episode_id: self.episode_id(),
+                episode_id: self.episode_id().0,
                 env_steps: self.env.steps() as u64,
                 macro_steps: u64::from(self.macro_step),
                 goal_steps: self.env.goal_steps() as u64,
@@ -164,7 +168,7 @@ impl MacroActor {
                 policy_version: self.policy_version,
             };
             self.episodes += 1;
-            self.episode_index += 1;
+            self.episode_number += 1;
             self.start_episode();
             summary
         });

@@ -12,7 +12,7 @@ use himaq_actor::env::AdroitEnv;
 use himaq_actor::macro_actor::MacroActor;
 use himaq_common::codebook::MacroVqVae;
 use himaq_common::config::{Algorithm, TrainConfig};
-use himaq_common::messages::{Control, Heartbeat};
+use himaq_common::messages::{Control, EpisodeSummary, Heartbeat};
 use himaq_common::policy::PolicyNet;
 use himaq_common::transport::{self, RunShape};
 use himaq_common::{config, logging};
@@ -59,15 +59,9 @@ fn run(args: &Args, cfg: &TrainConfig, stop: &Arc<AtomicBool>) -> anyhow::Result
     let env = AdroitEnv::new(task, &assets::locate(cfg.data.assets.as_deref())?)?;
     let codes = codebook.shape.policy_codes();
     let policy = PolicyNet::new(task.obs_dim(), codes, cfg.train.hidden_dim, Device::Cpu);
-    let shape = RunShape {
-        actors: cfg.runtime.actors,
-        obs_dim: task.obs_dim(),
-        horizon: codebook.shape.horizon,
-        act_dim: task.act_dim(),
-        policy_params: policy.param_count(),
-    };
+    let shape = RunShape::for_run(cfg)?;
     let mut actor = MacroActor::new(args.actor_id, cfg.run.seed, env, codebook, policy);
-    actor.set_episode_index(args.generation << 24);
+    actor.start_generation(args.generation);
 
     let node = transport::node(&format!("actor-{}", args.actor_id))?;
     let transitions = transport::TransitionSender::new(&node, &args.run_id, &shape, stop.clone())?;
@@ -83,7 +77,7 @@ fn run(args: &Args, cfg: &TrainConfig, stop: &Arc<AtomicBool>) -> anyhow::Result
     );
 
     let (mut paused, mut evaluate_left, mut evaluated) = (false, 0u64, 0u64);
-    let mut evaluation_seeds = 0u64;
+    let (mut evaluation_seeds, mut manual_evaluation) = (0u64, false);
     let launcher = himaq_common::run_dir::ParentWatch::new();
     // Evaluation episodes run on their own env, so the training episode in
     // progress goes on untouched afterwards.
@@ -106,6 +100,9 @@ fn run(args: &Args, cfg: &TrainConfig, stop: &Arc<AtomicBool>) -> anyhow::Result
                     evaluate_left = command.argument;
                     evaluated = 0;
                     evaluation_seeds = command.first_seed;
+                    // `himaq control evaluate` asks for confirmation (a nonce);
+                    // the learner's rounds do not.
+                    manual_evaluation = command.nonce != 0;
                 }
                 _ => tracing::warn!("unknown control command {}", command.command),
             }
@@ -140,7 +137,11 @@ fn run(args: &Args, cfg: &TrainConfig, stop: &Arc<AtomicBool>) -> anyhow::Result
             let index = evaluated * actors + u64::from(args.actor_id);
             let seed = evaluation_seeds.wrapping_add(index);
             let episode = actor.evaluate(&mut evaluation_env, seed)?;
-            episodes.send(episode.summary(args.actor_id, index, actor.policy_version))?;
+            let mut summary = episode.summary(args.actor_id, index, actor.policy_version);
+            if manual_evaluation {
+                summary.evaluation = EpisodeSummary::MANUAL_EVALUATION;
+            }
+            episodes.send(summary)?;
             evaluated += 1;
             evaluate_left -= 1;
             continue;

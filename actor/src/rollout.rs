@@ -40,7 +40,7 @@ impl Rollout {
     pub fn summary(&self, actor_id: u32, episode_id: u64, policy_version: u64) -> EpisodeSummary {
         EpisodeSummary {
             actor_id,
-            evaluation: 1,
+            evaluation: EpisodeSummary::SELECTION_EVALUATION,
             episode_id,
             env_steps: self.actions.len() as u64,
             macro_steps: self.codes.len() as u64,
@@ -82,8 +82,7 @@ pub fn rollout(
         out.codes.push(code);
         for action in decode_macro(codebook, &state, code).chunks_exact(act_dim) {
             out.states.push(env.observation().to_vec());
-            out.actions
-                .push(action.iter().map(|a| a.clamp(-1.0, 1.0)).collect());
+            out.actions.push(action.to_vec());
             let step = env.step(action)?;
             if let Some(end) = step.end {
                 if matches!(end, EpisodeEnd::Unstable(_)) {

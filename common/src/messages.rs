@@ -3,7 +3,8 @@
 //! Transitions and weights vary in size with the task and the policy, so they
 //! travel as byte slices with a fixed little-endian header followed by f32 arrays;
 //! everything else is a fixed `#[repr(C)]` struct. Each variable message carries a
-//! checksum (FNV-1a 64 over the payload after the header), checked on receipt.
+//! checksum (FNV-1a 64 over every byte of the message but the checksum field:
+//! header and payload), checked on receipt.
 
 use iceoryx2::prelude::ZeroCopySend;
 use serde::Serialize;
@@ -17,8 +18,11 @@ pub const WEIGHTS_MAGIC: u32 = 0x3157_4d48;
 /// a policy's worth of weights on every broadcast, and enough to catch torn or
 /// corrupted messages.
 pub fn checksum(bytes: &[u8]) -> u64 {
+    fnv_words(0xcbf2_9ce4_8422_2325, bytes)
+}
+
+fn fnv_words(mut hash: u64, bytes: &[u8]) -> u64 {
     const PRIME: u64 = 0x0100_0000_01b3;
-    let mut hash: u64 = 0xcbf2_9ce4_8422_2325;
     let words = bytes.chunks_exact(8);
     let tail = words.remainder();
     for word in words {
@@ -30,6 +34,14 @@ pub fn checksum(bytes: &[u8]) -> u64 {
         hash = hash.wrapping_mul(PRIME);
     }
     hash
+}
+
+/// The checksum of a whole message but its own 8-byte field at `at` (a multiple
+/// of 8, so that the bytes before and after hash as one sequence of words).
+fn message_checksum(message: &[u8], at: usize) -> u64 {
+    debug_assert_eq!(at % 8, 0);
+    let before = checksum(&message[..at]);
+    fnv_words(before, &message[at + 8..])
 }
 
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -74,6 +86,43 @@ impl TransitionFlags {
     }
 }
 
+/// An episode's id in a run: which actor played it, in which of that actor's
+/// generations (a restarted actor is the next generation), and its number within
+/// the generation. Ids never repeat within a run, across restarts and resumes.
+///
+/// Layout of the u64 on the wire: actor in bits 40..64, generation in bits
+/// 24..40, episode number in bits 0..24.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct EpisodeId(pub u64);
+
+impl EpisodeId {
+    const NUMBER_BITS: u32 = 24;
+    const GENERATION_BITS: u32 = 16;
+
+    /// Episode `number` of `actor`'s `generation`.
+    pub fn new(actor: u32, generation: u64, number: u64) -> Self {
+        let generation = generation & ((1 << Self::GENERATION_BITS) - 1);
+        let number = number & ((1 << Self::NUMBER_BITS) - 1);
+        Self(
+            u64::from(actor) << (Self::NUMBER_BITS + Self::GENERATION_BITS)
+                | generation << Self::NUMBER_BITS
+                | number,
+        )
+    }
+
+    pub fn actor(self) -> u32 {
+        (self.0 >> (Self::NUMBER_BITS + Self::GENERATION_BITS)) as u32
+    }
+
+    pub fn generation(self) -> u64 {
+        (self.0 >> Self::NUMBER_BITS) & ((1 << Self::GENERATION_BITS) - 1)
+    }
+
+    pub fn number(self) -> u64 {
+        self.0 & ((1 << Self::NUMBER_BITS) - 1)
+    }
+}
+
 /// One macro decision: s_t, the chosen code, the executed primitive actions, the
 /// summed reward and s_{t+H}.
 #[derive(Debug, Clone, PartialEq)]
@@ -100,6 +149,7 @@ pub struct Transition {
 // horizon u32, obs_dim u32, act_dim u32, pad u32, episode u64, version u64,
 // reward f64, checksum u64.
 const TRANSITION_HEADER: usize = 10 * 4 + 4 * 8;
+const TRANSITION_CHECKSUM_AT: usize = 64;
 
 impl Transition {
     /// Bytes this transition takes on the wire for the given sizes.
@@ -130,7 +180,6 @@ impl Transition {
             body[at..at + 4].copy_from_slice(&v.to_le_bytes());
             at += 4;
         }
-        let sum = checksum(&out[TRANSITION_HEADER..]);
         let header = &mut out[..TRANSITION_HEADER];
         let words = [
             TRANSITION_MAGIC,
@@ -150,7 +199,8 @@ impl Transition {
         header[40..48].copy_from_slice(&self.episode_id.to_le_bytes());
         header[48..56].copy_from_slice(&self.policy_version.to_le_bytes());
         header[56..64].copy_from_slice(&self.reward.to_le_bytes());
-        header[64..72].copy_from_slice(&sum.to_le_bytes());
+        let sum = message_checksum(out, TRANSITION_CHECKSUM_AT);
+        out[TRANSITION_CHECKSUM_AT..TRANSITION_CHECKSUM_AT + 8].copy_from_slice(&sum.to_le_bytes());
     }
 
     pub fn encode(&self) -> Vec<u8> {
@@ -177,7 +227,7 @@ impl Transition {
                 found: bytes.len(),
             });
         }
-        if checksum(&bytes[TRANSITION_HEADER..]) != long(64) {
+        if message_checksum(bytes, TRANSITION_CHECKSUM_AT) != long(TRANSITION_CHECKSUM_AT) {
             return Err(DecodeError::Checksum);
         }
         let floats: Vec<f32> = bytes[TRANSITION_HEADER..]
@@ -210,6 +260,7 @@ pub struct Weights {
 
 // Header: magic u32, pad u32, version u64, count u64, checksum u64.
 const WEIGHTS_HEADER: usize = 32;
+const WEIGHTS_CHECKSUM_AT: usize = 24;
 
 impl Weights {
     pub fn wire_len(params: usize) -> usize {
@@ -221,11 +272,11 @@ impl Weights {
         for (chunk, v) in out[WEIGHTS_HEADER..].chunks_exact_mut(4).zip(params) {
             chunk.copy_from_slice(&v.to_le_bytes());
         }
-        let sum = checksum(&out[WEIGHTS_HEADER..]);
         out[..4].copy_from_slice(&WEIGHTS_MAGIC.to_le_bytes());
         out[4..8].fill(0);
         out[8..16].copy_from_slice(&version.to_le_bytes());
         out[16..24].copy_from_slice(&(params.len() as u64).to_le_bytes());
+        let sum = message_checksum(out, WEIGHTS_CHECKSUM_AT);
         out[24..32].copy_from_slice(&sum.to_le_bytes());
     }
 
@@ -251,7 +302,7 @@ impl Weights {
                 found: bytes.len(),
             });
         }
-        if checksum(&bytes[WEIGHTS_HEADER..])
+        if message_checksum(bytes, WEIGHTS_CHECKSUM_AT)
             != u64::from_le_bytes(bytes[24..32].try_into().unwrap())
         {
             return Err(DecodeError::Checksum);
@@ -320,7 +371,9 @@ pub struct Heartbeat {
 #[repr(C)]
 pub struct EpisodeSummary {
     pub actor_id: u32,
-    /// 1 when run with the deterministic policy for evaluation.
+    /// 0 for a training episode; `SELECTION_EVALUATION` for one of the learner's
+    /// evaluation rounds, `MANUAL_EVALUATION` for one `himaq control evaluate`
+    /// asked for (both with the deterministic policy).
     pub evaluation: u32,
     pub episode_id: u64,
     pub env_steps: u64,
@@ -332,6 +385,24 @@ pub struct EpisodeSummary {
     pub unstable: u32,
     pub policy_version_pad: u32,
     pub policy_version: u64,
+}
+
+impl EpisodeSummary {
+    pub const SELECTION_EVALUATION: u32 = 1;
+    pub const MANUAL_EVALUATION: u32 = 2;
+}
+
+#[cfg(test)]
+mod episode_id_tests {
+    use super::EpisodeId;
+
+    #[test]
+    fn parts_round_trip() {
+        let id = EpisodeId::new(7, 3, 12_345);
+        assert_eq!((id.actor(), id.generation(), id.number()), (7, 3, 12_345));
+        assert_eq!(id.0, 7 << 40 | 3 << 24 | 12_345);
+        assert!(EpisodeId::new(0, 1, 0) > EpisodeId::new(0, 0, (1 << 24) - 1));
+    }
 }
 
 #[cfg(test)]
@@ -373,6 +444,16 @@ mod tests {
         let last = bytes.len() - 1;
         bytes[last] ^= 1;
         assert_eq!(Transition::decode(&bytes), Err(DecodeError::Checksum));
+        // The header is covered too: code, reward, flags, ids, version.
+        for at in [5, 4 * 4, 40, 48, 56, 63] {
+            let mut bytes = transition().encode();
+            bytes[at] ^= 0x10;
+            assert_eq!(
+                Transition::decode(&bytes),
+                Err(DecodeError::Checksum),
+                "a flipped bit at byte {at}"
+            );
+        }
         assert!(matches!(
             Transition::decode(&bytes[..10]),
             Err(DecodeError::Short(10))
@@ -398,6 +479,11 @@ mod tests {
             }
         );
         bytes[40] ^= 0xff;
+        assert_eq!(Weights::decode(&bytes), Err(DecodeError::Checksum));
+        // The version is covered too.
+        let mut bytes = vec![0u8; Weights::wire_len(3)];
+        Weights::encode_into(12, &[1.0, -2.0, 3.5], &mut bytes);
+        bytes[8] ^= 1;
         assert_eq!(Weights::decode(&bytes), Err(DecodeError::Checksum));
     }
 }

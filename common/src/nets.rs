@@ -5,18 +5,30 @@ use tch::nn;
 use crate::config::NetworkInit;
 
 /// MAQ's MLP: Linear(input -> hidden), ReLU, Linear(hidden -> hidden), ReLU,
-/// Linear(hidden -> output), no output activation. Layers are named `0`, `2`, `4`
-/// under `path`, as PyTorch names an `nn.Sequential`'s.
-pub fn mlp(path: nn::Path, input: usize, hidden: usize, output: usize) -> nn::Sequential {
-    let linear = |name: &str, i: usize, o: usize| {
-        nn::linear(&path / name, i as i64, o as i64, Default::default())
-    };
-    nn::seq()
-        .add(linear("0", input, hidden))
+/// Linear(hidden -> output), no output activation; with `layer_norm`, a
+/// LayerNorm after each hidden Linear (reference RLPD's critics). Layers are
+/// named `0`, `2`, `4` under `path`, as PyTorch names an `nn.Sequential`'s, and
+/// the LayerNorms `ln0`, `ln2`.
+pub fn mlp(
+    path: nn::Path,
+    input: usize,
+    hidden: usize,
+    output: usize,
+    layer_norm: bool,
+) -> nn::Sequential {
+    let (i, h, o) = (input as i64, hidden as i64, output as i64);
+    let mut seq = nn::seq().add(nn::linear(&path / "0", i, h, Default::default()));
+    if layer_norm {
+        seq = seq.add(nn::layer_norm(&path / "ln0", vec![h], Default::default()));
+    }
+    seq = seq
         .add_fn(|x| x.relu())
-        .add(linear("2", hidden, hidden))
-        .add_fn(|x| x.relu())
-        .add(linear("4", hidden, output))
+        .add(nn::linear(&path / "2", h, h, Default::default()));
+    if layer_norm {
+        seq = seq.add(nn::layer_norm(&path / "ln2", vec![h], Default::default()));
+    }
+    seq.add_fn(|x| x.relu())
+        .add(nn::linear(&path / "4", h, o, Default::default()))
 }
 
 /// Redraws the weight of every linear layer in `vs` (its 2-D `*weight`
@@ -49,7 +61,7 @@ mod tests {
     /// The largest |weight| and |bias| of the first layer (fan_in 100).
     fn first_layer_bounds(init: NetworkInit) -> (f64, f64) {
         let vs = nn::VarStore::new(Device::Cpu);
-        let _net = mlp(vs.root(), 100, 400, 3);
+        let _net = mlp(vs.root(), 100, 400, 3, false);
         initialise(&vs, init);
         let vars = vs.variables();
         let largest = |name: &str| {

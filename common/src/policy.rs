@@ -19,7 +19,7 @@ impl PolicyNet {
     pub fn new(obs_dim: usize, codes: usize, hidden: usize, device: Device) -> Self {
         let vs = nn::VarStore::new(device);
         let root = vs.root();
-        let net = mlp(root, obs_dim, hidden, codes);
+        let net = mlp(root, obs_dim, hidden, codes, false);
         Self {
             vs,
             net,

@@ -16,7 +16,10 @@ use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::*;
 
+use crate::codebook::{pretrained_run, CodebookMeta, PretrainedError};
+use crate::config::TrainConfig;
 use crate::messages::{Control, DecodeError, EpisodeSummary, Heartbeat, Transition, Weights};
+use crate::policy::PolicyNet;
 
 pub type IpcNode = Node<ipc::Service>;
 
@@ -69,6 +72,30 @@ pub struct RunShape {
 }
 
 impl RunShape {
+    /// The shape of `cfg`'s run: its task's dimensions, the horizon and code count
+    /// of the codebooks it was pretrained with, and its policy's size. Every
+    /// process of a run computes it the same way from the run's config.toml.
+    pub fn for_run(cfg: &TrainConfig) -> Result<Self, PretrainedError> {
+        let meta = CodebookMeta::read(&pretrained_run(cfg)?.join("checkpoints"))?;
+        let task = cfg.run.task;
+        let mut codebook = meta.shape();
+        codebook.policy_over = cfg.train.policy_over;
+        let policy_params = PolicyNet::new(
+            task.obs_dim(),
+            codebook.policy_codes(),
+            cfg.train.hidden_dim,
+            tch::Device::Cpu,
+        )
+        .param_count();
+        Ok(Self {
+            actors: cfg.runtime.actors,
+            obs_dim: task.obs_dim(),
+            horizon: codebook.horizon,
+            act_dim: task.act_dim(),
+            policy_params,
+        })
+    }
+
     /// Ports per service: every actor, its restarted successor while the dead one
     /// awaits cleanup, and the launcher and learner.
     fn ports(&self) -> usize {
@@ -280,6 +307,8 @@ impl WeightsSender {
 pub struct WeightsReceiver {
     subscriber: iceoryx2::port::subscriber::Subscriber<ipc::Service, [u8], ()>,
     last_version: u64,
+    /// Weights messages dropped as corrupt.
+    pub corrupt: u64,
 }
 
 impl WeightsReceiver {
@@ -292,6 +321,7 @@ impl WeightsReceiver {
         Ok(Self {
             subscriber,
             last_version: 0,
+            corrupt: 0,
         })
     }
 
@@ -304,7 +334,15 @@ impl WeightsReceiver {
             .map_err(|e| ipc_err("receive weights")(&e))?
         {
             if Weights::peek_version(sample.payload()).is_some_and(|v| v > self.last_version) {
-                newest = Some(Weights::decode(sample.payload())?);
+                // A corrupt message is dropped: the actor acts on with the
+                // policy it has until the next broadcast.
+                match Weights::decode(sample.payload()) {
+                    Ok(weights) => newest = Some(weights),
+                    Err(err) => {
+                        self.corrupt += 1;
+                        tracing::warn!("dropping a corrupt weights message: {err}");
+                    }
+                }
             }
         }
         if let Some(w) = &newest {

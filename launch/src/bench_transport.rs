@@ -79,7 +79,7 @@ fn acting_rate(
     steps: u64,
     publish: Option<&transport::TransitionSender>,
 ) -> anyhow::Result<f64> {
-    actor.set_episode_index(0);
+    actor.start_generation(0);
     let start = Instant::now();
     for _ in 0..steps {
         let step = actor.step(false, true)?;

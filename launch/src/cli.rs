@@ -96,7 +96,7 @@ pub struct PretrainArgs {
     pub levels: Option<u8>,
     #[arg(long)]
     pub seed: Option<u64>,
-    /// A demo file, or a folder of files named by task (else data.demos, HIMAQ_DEMOS, ~/.local/share/himaq/demos).
+    /// A demo file, or a folder of files named by task (else data.demos, HIMAQ_DEMOS, ~/.local/share/himaq/demos, the shipped data/demos/).
     #[arg(long)]
     pub demos: Option<PathBuf>,
     /// The run folder (default runs/<task>-pretrain-l<levels>-s<seed>-<time>).
@@ -159,7 +159,8 @@ pub struct ControlArgs {
     pub run: PathBuf,
     #[arg(value_enum)]
     pub command: ControlVerb,
-    /// Episodes, for `evaluate` (deterministic policy, not used for learning).
+    /// Episodes per actor, for `evaluate` (deterministic policy, not used for
+    /// learning nor for picking the best checkpoint; 2 actors play 2 x N).
     #[arg(long, default_value_t = 10)]
     pub episodes: u64,
     /// One actor's id (default: all actors).
@@ -182,8 +183,9 @@ pub struct EvalArgs {
     /// Episodes of uniformly random primitive actions for D_random.
     #[arg(long, default_value_t = 100)]
     pub random_episodes: usize,
-    /// Which policy: the best by evaluation success (default, results in
-    /// eval/eval.*), the latest (eval/latest.*) or IQL's offline one (eval/offline.*).
+    /// Which policy: the best of the evaluation rounds by `train.select_by`
+    /// (default, results in eval/eval.*), the latest (eval/latest.*) or IQL's
+    /// offline one (eval/offline.*).
     #[arg(long, value_enum, default_value_t = CheckpointChoice::Best)]
     pub checkpoint: CheckpointChoice,
     /// Threads for rollouts and distances (default: one per core).
@@ -258,12 +260,12 @@ pub struct TrainArgs {
     /// Continue a stopped run from its checkpoint: same folder, same configuration
     /// (--steps, --actors and --set may change it), no transition, update or
     /// episode counted twice.
-    #[arg(long, conflicts_with_all = ["task", "algo", "levels", "seed", "pretrained", "out", "demos"])]
+    #[arg(long, conflicts_with_all = ["task", "algo", "levels", "seed", "pretrained", "out", "demos", "protocol", "config"])]
     pub resume: Option<PathBuf>,
     /// Start a new run (into --out, or runs/) whose online stage begins from the
     /// offline-stage checkpoint of an IQL run: its configuration, changed by
     /// --steps, --actors and --set, without repeating the offline updates.
-    #[arg(long, conflicts_with_all = ["task", "algo", "levels", "seed", "pretrained", "demos", "resume"])]
+    #[arg(long, conflicts_with_all = ["task", "algo", "levels", "seed", "pretrained", "demos", "resume", "protocol", "config"])]
     pub from_offline: Option<PathBuf>,
     #[command(flatten)]
     pub config: ConfigArgs,
@@ -426,7 +428,7 @@ pub enum DemosCommand {
 pub struct DemosArgs {
     #[arg(long, value_parser = parse_task)]
     pub task: Task,
-    /// A demo file, or a folder of files named by task (else HIMAQ_DEMOS, else ~/.local/share/himaq/demos).
+    /// A demo file, or a folder of files named by task (else HIMAQ_DEMOS, ~/.local/share/himaq/demos, the shipped data/demos/).
     #[arg(long)]
     pub demos: Option<PathBuf>,
     /// Print one JSON object instead of lines.
@@ -456,7 +458,7 @@ pub struct DoctorArgs {
     /// Print one JSON object instead of lines.
     #[arg(long)]
     pub json: bool,
-    /// Demo file or folder to look in (else HIMAQ_DEMOS, else ~/.local/share/himaq/demos).
+    /// Demo file or folder to look in (else HIMAQ_DEMOS, ~/.local/share/himaq/demos, the shipped data/demos/).
     #[arg(long)]
     pub demos: Option<PathBuf>,
 }

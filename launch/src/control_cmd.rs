@@ -10,7 +10,7 @@ use himaq_common::messages::Control;
 use himaq_common::transport;
 
 use crate::cli::{ControlArgs, ControlVerb};
-use crate::supervisor::{run_shape, RUNTIME_FILE};
+use crate::supervisor::RUNTIME_FILE;
 
 pub fn run(args: &ControlArgs) -> anyhow::Result<ExitCode> {
     let runtime_file = args.run.join(RUNTIME_FILE);
@@ -26,7 +26,7 @@ pub fn run(args: &ControlArgs) -> anyhow::Result<ExitCode> {
         .as_str()
         .context("runtime.json has no run_id")?;
     let cfg: TrainConfig = config::resolve(Some(&args.run.join("config.toml")), &[])?;
-    let shape = run_shape(&cfg)?;
+    let shape = transport::RunShape::for_run(&cfg)?;
     let node = transport::node("control")?;
     let sender = transport::ControlSender::new(&node, run_id, &shape)?;
     let health = transport::HeartbeatReceiver::new(&node, run_id, &shape)?;

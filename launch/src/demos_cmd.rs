@@ -3,7 +3,7 @@
 use std::process::ExitCode;
 
 use anyhow::Context;
-use himaq_actor::{assets, env::AdroitEnv, replay};
+use himaq_actor::{assets, env::AdroitEnv, resimulate};
 use himaq_common::demos::{self, Demonstration};
 use serde_json::json;
 
@@ -126,7 +126,7 @@ fn replay_all(args: &ReplayArgs) -> anyhow::Result<ExitCode> {
     let mut reports = Vec::new();
     let mut resimulated = Vec::new();
     for (episode, demo) in demos.iter().enumerate() {
-        let (report, demo) = replay::replay(&mut env, episode, demo)?;
+        let (report, demo) = resimulate::resimulate(&mut env, episode, demo)?;
         if !args.demos.json {
             println!(
                 "demo {episode:>3}: {} steps, return {:9.2}, goal on {:3} steps, success d4rl {:3}, final {:3}; recorded obs: goal on {} steps; max obs gap {:.3}{}",
@@ -144,7 +144,9 @@ fn replay_all(args: &ReplayArgs) -> anyhow::Result<ExitCode> {
         resimulated.push(demo);
     }
     let n = reports.len();
-    let count = |f: &dyn Fn(&replay::ReplayReport) -> bool| reports.iter().filter(|r| f(r)).count();
+    let count = |f: &dyn Fn(&resimulate::ResimulationReport) -> bool| {
+        reports.iter().filter(|r| f(r)).count()
+    };
     let (d4rl, last) = (count(&|r| r.success_d4rl), count(&|r| r.success_final));
     let recorded = reports[0].recorded_success_d4rl.is_some().then(|| {
         (

@@ -72,8 +72,8 @@ struct Training {
     rounds: usize,
     peak_success: f64,
     last_success: f64,
-    /// Whether the batch mean Q ever passed the bound the rewards allow
-    /// (`q_bound`, max |macro reward| / (1 - gamma)).
+    /// Whether the batch mean Q ever passed, in size, the bound the rewards
+    /// allow (`q_bound`, max |macro reward| / (1 - gamma)).
     q_past_bound: bool,
 }
 
@@ -89,7 +89,7 @@ impl Training {
         let q_past_bound = records.iter().any(|r| {
             matches!(
                 (r.get("q_mean").and_then(Value::as_f64), r.get("q_bound").and_then(Value::as_f64)),
-                (Some(q), Some(bound)) if q > bound
+                (Some(q), Some(bound)) if q.abs() > bound
             )
         });
         Self {
@@ -383,7 +383,7 @@ impl Table {
 /// (a run that learns and then collapses shows a high peak and a low last), and
 /// how many runs' critics passed the bound their rewards allow.
 fn training_markdown(groups: &BTreeMap<(String, String), Vec<&Evaluated>>) -> String {
-    let mut md = String::from("\nDuring training (the evaluation rounds, success at the final step; Q past bound: runs whose batch mean Q exceeded max |macro reward| / (1 - gamma) at some point):\n\n| agent | task | seeds | peak round | last round | Q past bound |\n| --- | --- | --- | --- | --- | --- |\n");
+    let mut md = String::from("\nDuring training (the evaluation rounds, success at the final step; Q past bound: runs whose batch mean |Q| exceeded max |macro reward| / (1 - gamma) at some point):\n\n| agent | task | seeds | peak round | last round | Q past bound |\n| --- | --- | --- | --- | --- | --- |\n");
     for ((agent, task), members) in groups {
         let over = |f: &dyn Fn(&Training) -> f64| -> Vec<f64> {
             members.iter().map(|r| f(&r.training)).collect()

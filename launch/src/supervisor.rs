@@ -15,10 +15,8 @@ use tokio::process::{Child, Command};
 use tokio::signal::unix::{signal as unix_signal, SignalKind};
 
 use anyhow::Context;
-use himaq_common::codebook::{pretrained_run, CodebookMeta};
 use himaq_common::config::TrainConfig;
 use himaq_common::messages::Control;
-use himaq_common::policy::PolicyNet;
 use himaq_common::transport::{self, RunShape};
 
 const TICK: Duration = Duration::from_millis(20);
@@ -85,28 +83,6 @@ async fn stop_with_grace(child: &mut Child, grace: Duration) -> Option<std::proc
     }
 }
 
-/// The sizes every process of a run opens its services with.
-pub fn run_shape(cfg: &TrainConfig) -> anyhow::Result<RunShape> {
-    let meta = CodebookMeta::read(&pretrained_run(cfg)?.join("checkpoints"))?;
-    let task = cfg.run.task;
-    let mut codebook_shape = meta.shape();
-    codebook_shape.policy_over = cfg.train.policy_over;
-    let policy_params = PolicyNet::new(
-        task.obs_dim(),
-        codebook_shape.policy_codes(),
-        cfg.train.hidden_dim,
-        tch::Device::Cpu,
-    )
-    .param_count();
-    Ok(RunShape {
-        actors: cfg.runtime.actors,
-        obs_dim: task.obs_dim(),
-        horizon: meta.horizon,
-        act_dim: task.act_dim(),
-        policy_params,
-    })
-}
-
 /// `<run>/runtime.json`: how to reach a live run (`himaq control` reads it).
 pub const RUNTIME_FILE: &str = "runtime.json";
 
@@ -146,7 +122,7 @@ async fn supervise_async(
         unix_signal(SignalKind::terminate())?,
     );
     let run_id = run_id();
-    let shape = run_shape(cfg)?;
+    let shape = RunShape::for_run(cfg)?;
     let node = transport::node("launcher")?;
     let control = transport::ControlSender::new(&node, &run_id, &shape)?;
     himaq_common::run_dir::write_atomically(

@@ -64,13 +64,7 @@ fn main() -> anyhow::Result<()> {
         device,
     );
     himaq_common::nets::initialise(&policy.vs, cfg.run.init);
-    let shape = RunShape {
-        actors: cfg.runtime.actors,
-        obs_dim: task.obs_dim(),
-        horizon: codebook.shape.horizon,
-        act_dim: task.act_dim(),
-        policy_params: policy.param_count(),
-    };
+    let shape = RunShape::for_run(&cfg)?;
     let human = match cfg.train.algo {
         Algorithm::Sac => Replay::new(1, task.obs_dim()),
         Algorithm::Rlpd | Algorithm::Iql => human_transitions(&cfg, &codebook)?,

@@ -294,8 +294,9 @@ fn iql_update_matches_maqs_in_pytorch() {
     let reference = run_reference(&python, dir.path(), config, &init, &batches);
     for (i, b) in batches.iter().enumerate() {
         let stats = algo.update_on(b);
+        // MAQ's loss: V + (Q1 + Q2) / 2 + AWR + coefficient x KL.
         let total = stat(&stats, "value_loss")
-            + stat(&stats, "critic_loss")
+            + stat(&stats, "critic_loss") / 2.0
             + stat(&stats, "policy_loss")
             + iql_cfg.prior_kl_coefficient * stat(&stats, "prior_kl");
         let theirs = reference[&format!("loss{i}.total")].double_value(&[]);

@@ -38,14 +38,19 @@ pub fn run(cmd: &mut Command) -> (Output, String, String) {
     (output, stdout, stderr)
 }
 
-/// The real door demonstrations' folder from `HIMAQ_DEMOS` (.ci/run sets it);
-/// None, with a note, where it is not set, and the test skips.
-pub fn door_demos() -> Option<PathBuf> {
-    let dir = std::env::var_os("HIMAQ_DEMOS").map(PathBuf::from);
-    if dir.is_none() {
-        eprintln!("HIMAQ_DEMOS is not set: skipping (.ci/run sets it)");
-    }
-    dir
+/// The real door demonstrations: `HIMAQ_DEMOS` when set, else the file the
+/// repository ships (`data/demos/door-v0_demos.pickle`). A test that needs them
+/// fails, naming the path, when they are missing; it never skips.
+pub fn door_demos() -> PathBuf {
+    let path = std::env::var_os("HIMAQ_DEMOS")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repo_root().join("data/demos/door-v0_demos.pickle"));
+    assert!(
+        path.exists(),
+        "the real door demonstrations are needed and {} is missing (the repository ships them in data/demos/; HIMAQ_DEMOS may name another file or folder)",
+        path.display()
+    );
+    path
 }
 
 /// `himaq pretrain` on door with small networks (32 hidden, 16 latent, float32):

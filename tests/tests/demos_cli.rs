@@ -1,7 +1,17 @@
 //! `himaq demos inspect` and `himaq demos replay` on the real door demonstrations
-//! (HIMAQ_DEMOS; .ci/run sets it) and on bad input.
+//! (the copy in data/demos/, or HIMAQ_DEMOS) and on bad input.
 
 use himaq_tests::{binary, door_demos, run};
+
+/// The door demo file itself (`door_demos()` may name a folder of files by task).
+fn door_file() -> std::path::PathBuf {
+    let demos = door_demos();
+    if demos.is_dir() {
+        demos.join("door-v0_demos.pickle")
+    } else {
+        demos
+    }
+}
 use serde_json::Value;
 
 fn json_of(args: &[&str], demos: &std::path::Path) -> Value {
@@ -16,7 +26,7 @@ fn json_of(args: &[&str], demos: &std::path::Path) -> Value {
 
 #[test]
 fn inspect_reports_the_door_demos() {
-    let Some(demos) = door_demos() else { return };
+    let demos = door_demos();
     let report = json_of(&["demos", "inspect", "--task", "door"], &demos);
     assert_eq!(report["episodes"], 25);
     assert_eq!(report["steps"], 6729);
@@ -31,7 +41,7 @@ fn inspect_reports_the_door_demos() {
 
 #[test]
 fn replay_resimulates_and_rereplays_exactly() {
-    let Some(demos) = door_demos() else { return };
+    let demos = door_demos();
     let out = tempfile::tempdir().unwrap();
     let written = out.path().join("door-resimulated.pickle");
     let (output, stdout, stderr) = run(binary("himaq")
@@ -89,10 +99,10 @@ fn bad_demo_input_is_a_clear_error() {
         "{stderr}"
     );
 
-    let Some(demos) = door_demos() else { return };
+    // Door's demos given as pen's: the dimensions are checked.
     let (output, _, stderr) = run(binary("himaq")
         .args(["demos", "inspect", "--task", "pen", "--demos"])
-        .arg(demos.join("door-v0_demos.pickle")));
+        .arg(door_file()));
     assert!(!output.status.success());
     assert!(
         stderr.contains("episode 0") && stderr.contains("pen observations have 45"),

@@ -33,17 +33,29 @@ fn doctor_is_green_on_a_set_up_machine() {
 
 #[test]
 fn doctor_finds_the_door_demos_given_by_environment() {
-    let Some(demos) = std::env::var_os("HIMAQ_DEMOS") else {
-        eprintln!("HIMAQ_DEMOS is not set: skipping (.ci/run sets it)");
-        return;
-    };
     let (_, stdout, _) = run(binary("himaq")
         .args(["doctor", "--json"])
-        .env("HIMAQ_DEMOS", demos));
+        .env("HIMAQ_DEMOS", himaq_tests::door_demos()));
     let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
     let detail = report["checks"][5]["detail"].as_str().unwrap();
     assert!(
         detail.contains("door-v0_demos.pickle") && detail.contains("hand_dapg pickle"),
+        "{detail}"
+    );
+}
+
+#[test]
+fn doctor_finds_the_shipped_door_demos_with_nothing_set() {
+    let home = tempfile::tempdir().unwrap();
+    let (_, stdout, _) = run(binary("himaq")
+        .args(["doctor", "--json"])
+        .env_remove("HIMAQ_DEMOS")
+        .env_remove("XDG_DATA_HOME")
+        .env("HOME", home.path()));
+    let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let detail = report["checks"][5]["detail"].as_str().unwrap();
+    assert!(
+        detail.contains("data/demos/door-v0_demos.pickle"),
         "{detail}"
     );
 }

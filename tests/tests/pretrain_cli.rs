@@ -1,5 +1,5 @@
-//! `himaq pretrain` end to end on the real door demos (HIMAQ_DEMOS; .ci/run sets
-//! it): the run folder, the checkpoint, and reproducibility.
+//! `himaq pretrain` end to end on the real door demos (the copy in data/demos/,
+//! or HIMAQ_DEMOS): the run folder, the checkpoint, and reproducibility.
 
 use std::path::Path;
 
@@ -11,7 +11,7 @@ fn pretrain(demos: &Path, out: &Path, levels: u8, seed: u64) -> String {
 
 #[test]
 fn pretrain_writes_a_complete_run_folder() {
-    let Some(demos) = door_demos() else { return };
+    let demos = door_demos();
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("run");
     let (stdout, log) = pretrain_small_logged(&demos, &out, 2, 1, 6);
@@ -72,7 +72,7 @@ fn pretrain_writes_a_complete_run_folder() {
 
 #[test]
 fn same_seed_same_codebooks() {
-    let Some(demos) = door_demos() else { return };
+    let demos = door_demos();
     let tmp = tempfile::tempdir().unwrap();
     let (a, b, c) = (
         tmp.path().join("a"),

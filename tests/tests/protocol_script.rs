@@ -65,7 +65,7 @@ fn decisions(run_dir: &Path) -> u64 {
 
 #[test]
 fn protocol_trains_evaluates_reports_and_resumes() {
-    let Some(demos) = door_demos() else { return };
+    let demos = door_demos();
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("protocol");
     // Codebooks already where the script keeps them: reused, not pretrained again.

@@ -176,7 +176,7 @@ fn check_clean_stream(metrics: &Value) {
 
 #[test]
 fn runtime_scenarios() {
-    let Some(demos) = door_demos() else { return };
+    let demos = door_demos();
     let tmp = tempfile::tempdir().unwrap();
     let pretrained = tmp.path().join("pretrain");
     pretrain_small(&demos, &pretrained, 2, 1, 1);

@@ -53,7 +53,7 @@ fn train(args: &[&str], sets: &[&str], out: Option<&Path>) -> String {
 
 #[test]
 fn rlpd_learns_evaluates_stops_and_resumes() {
-    let Some(demos) = door_demos() else { return };
+    let demos = door_demos();
     let tmp = tempfile::tempdir().unwrap();
     let pretrained = tmp.path().join("pretrain");
     pretrain_small(&demos, &pretrained, 2, 1, 3);
@@ -274,7 +274,7 @@ fn rlpd_learns_evaluates_stops_and_resumes() {
 
 #[test]
 fn iql_learns_offline_first_and_sac_needs_no_demos() {
-    let Some(demos) = door_demos() else { return };
+    let demos = door_demos();
     let tmp = tempfile::tempdir().unwrap();
     let pretrained = tmp.path().join("pretrain");
     pretrain_small(&demos, &pretrained, 2, 1, 3);
@@ -407,6 +407,9 @@ fn iql_learns_offline_first_and_sac_needs_no_demos() {
         "train.hidden_dim=64",
         "--set",
         "train.eval_episodes=0",
+        // A demo path that does not exist: any attempt to read demos fails.
+        "--demos",
+        "/nonexistent/door-v0_demos.pickle",
     ])
     .env_remove("HIMAQ_DEMOS")
     .env("HOME", tmp.path());

@@ -119,12 +119,14 @@ impl MacroVqVae {
             obs + shape.horizon * shape.act_dim,
             hidden,
             latent,
+            false,
         );
         let decoder = mlp(
             &root / "decoder",
             obs + shape.decoder_latent_dim(),
             hidden,
             shape.horizon * shape.act_dim,
+            false,
         );
         let randn = nn::Init::Randn {
             mean: 0.0,

@@ -148,15 +148,18 @@ pub enum ConfigError {
 /// Resolves defaults, then the protocol's preset, then `file`, then `overrides`,
 /// and validates the result.
 pub fn resolve<C: RunKind>(file: Option<&Path>, overrides: &[String]) -> Result<C, ConfigError> {
-    let mut user = match file {
+    let from_file = match file {
         Some(path) => read_table(path)?,
         None => toml::Table::new(),
     };
+    let mut user = from_file.clone();
     for item in overrides {
         overrides::apply(&mut user, item)?;
     }
+    let protocol = protocol_of::<C>(&user)?;
+    warn_of_pinned_preset_keys::<C>(&from_file, protocol)?;
     let defaults = toml::Table::try_from(C::default()).expect("defaults serialise to TOML");
-    let mut table = protocol::preset_table(protocol_of::<C>(&user)?, &defaults);
+    let mut table = protocol::preset_table(protocol, &defaults);
     protocol::merge(&mut table, user);
     let config: C = serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(|err| {
         let key = err.path().to_string();
@@ -176,6 +179,34 @@ pub fn resolve<C: RunKind>(file: Option<&Path>, overrides: &[String]) -> Result<
 /// The resolved configuration as TOML, the form written into run folders.
 pub fn to_toml<C: RunKind>(config: &C) -> String {
     toml::to_string_pretty(config).expect("configuration serialises to TOML")
+}
+
+/// A config file written under one protocol pins every preset key; run under the
+/// other protocol (`--protocol`, `--set`), the file's values still win, which is
+/// said, key by key.
+fn warn_of_pinned_preset_keys<C: RunKind>(
+    file: &toml::Table,
+    protocol: Protocol,
+) -> Result<(), ConfigError> {
+    if protocol_of::<C>(file)? == protocol {
+        return Ok(());
+    }
+    let pinned: Vec<&str> = PRESET_ROWS
+        .iter()
+        .map(|row| row.key)
+        .filter(|key| {
+            let (section, name) = key.split_once('.').expect("dotted preset key");
+            file.get(section).and_then(|t| t.get(name)).is_some()
+        })
+        .collect();
+    if !pinned.is_empty() {
+        tracing::warn!(
+            "the config file sets {}: under the {} protocol they keep the file's values (docs/protocol.md)",
+            pinned.join(", "),
+            protocol.name()
+        );
+    }
+    Ok(())
 }
 
 /// The protocol a user table names (the default when it names none).

@@ -416,7 +416,9 @@ pub struct RuntimeSection {
     pub heartbeat_ms: u64,
     /// An actor silent for this long is restarted.
     pub heartbeat_timeout_ms: u64,
-    /// Weights are broadcast after every this many updates.
+    /// Weights are broadcast after every this many updates. MAQ's actors act
+    /// with the policy of the last `update()` call, at most 8 gradient steps old
+    /// (`RLPD_MAQ/RLPDMAQ.py`); 8 keeps the actors' policy as fresh.
     pub publish_weights_every: u64,
 }
 
@@ -427,7 +429,7 @@ impl Default for RuntimeSection {
             pin_cores: false,
             heartbeat_ms: 200,
             heartbeat_timeout_ms: 5_000,
-            publish_weights_every: 100,
+            publish_weights_every: 8,
         }
     }
 }

@@ -2,8 +2,9 @@
 //!
 //! Search order for a task's demos: an explicit path (`--demos`, `data.demos`),
 //! then `HIMAQ_DEMOS`, then the user data folder `~/.local/share/himaq/demos`
-//! (`$XDG_DATA_HOME/himaq/demos`). A path may be a file, or a folder holding files
-//! named by task in any of the three public formats.
+//! (`$XDG_DATA_HOME/himaq/demos`), then the demos shipped in the repository
+//! (`data/demos/`: door's, with their licence and NOTICE). A path may be a file,
+//! or a folder holding files named by task in any of the three public formats.
 
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -57,9 +58,15 @@ pub fn default_dir() -> PathBuf {
     data_home.join("himaq/demos")
 }
 
+/// The demos shipped with the project (`data/demos/` of this checkout).
+pub fn shipped_dir() -> PathBuf {
+    let common = Path::new(env!("CARGO_MANIFEST_DIR"));
+    common.parent().unwrap_or(common).join("data/demos")
+}
+
 /// Finds the demos of `task`, trying `explicit`, then `HIMAQ_DEMOS`, then the
-/// default folder. An explicit path that does not exist is an error, not a reason
-/// to look elsewhere.
+/// user's folder, then the shipped ones. An explicit path that does not exist
+/// is an error, not a reason to look elsewhere.
 pub fn locate(task: Task, explicit: Option<&Path>) -> Result<DemoSource, LocateDemosError> {
     let from_env = std::env::var_os("HIMAQ_DEMOS").map(PathBuf::from);
     let mut looked = Vec::new();
@@ -67,6 +74,7 @@ pub fn locate(task: Task, explicit: Option<&Path>) -> Result<DemoSource, LocateD
         (explicit.map(Path::to_path_buf), true),
         (from_env, true),
         (Some(default_dir()), false),
+        (Some(shipped_dir()), false),
     ] {
         let Some(path) = path else { continue };
         if !path.exists() {
@@ -143,6 +151,13 @@ mod tests {
         assert_eq!(door.format, DemoFormat::HandDapgPickle);
         let pen = locate(Task::Pen, Some(dir.path())).unwrap();
         assert_eq!(pen.format, DemoFormat::Minari);
+    }
+
+    #[test]
+    fn the_shipped_door_demos_are_found() {
+        let door = find_in_dir(Task::Door, &shipped_dir()).expect("data/demos holds door's");
+        assert_eq!(door.format, DemoFormat::HandDapgPickle);
+        assert!(find_in_dir(Task::Pen, &shipped_dir()).is_none());
     }
 
     #[test]

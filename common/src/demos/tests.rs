@@ -96,14 +96,11 @@ fn missing_corrupt_and_foreign_files_are_clear_errors() {
     assert!(err.contains("top level is a dict"), "{err}");
 }
 
-/// The real 25 door demonstrations (HIMAQ_DEMOS; .ci/run sets it).
+/// The real 25 door demonstrations, where `himaq` finds them (HIMAQ_DEMOS, the
+/// user's folder, the copy the repository ships).
 #[test]
 fn the_real_door_demos_load() {
-    let Some(dir) = std::env::var_os("HIMAQ_DEMOS") else {
-        eprintln!("HIMAQ_DEMOS is not set: skipping");
-        return;
-    };
-    let source = locate(Task::Door, Some(std::path::Path::new(&dir))).unwrap();
+    let source = locate(Task::Door, None).expect("the door demos (the repository ships them)");
     let demos = load(&source, Task::Door).unwrap();
     assert_eq!(demos.len(), 25);
     let lengths: Vec<usize> = demos.iter().map(Demonstration::len).collect();

@@ -37,7 +37,7 @@ impl BehaviourPrior {
     /// obs -> hidden -> hidden -> code logits, like the policy.
     pub fn new(obs_dim: usize, codes: usize, hidden: usize, device: Device) -> Self {
         let vs = nn::VarStore::new(device);
-        let net = mlp(vs.root() / "prior", obs_dim, hidden, codes);
+        let net = mlp(vs.root() / "prior", obs_dim, hidden, codes, false);
         Self {
             vs,
             net,

@@ -41,11 +41,11 @@ use tch::nn::{self, Module};
 use tch::{Device, Kind, TchError, Tensor};
 
 use super::behaviour_prior::{kl_from_prior, BehaviourPrior, PriorFit};
-use super::networks::critic_mlp;
 use super::{counter, load_variables, named_variables, Algorithm, Data, UpdateStats};
 use crate::optim::{soft_update, Adam};
 use crate::parallel::join;
 use crate::replay::{Batch, Replay};
+use himaq_common::nets::mlp;
 
 /// Two critics Q(s, onehot(a)) -> scalar.
 struct TwinQ {
@@ -57,7 +57,7 @@ impl TwinQ {
     fn new(obs_dim: usize, codes: usize, hidden: usize, layer_norm: bool, device: Device) -> Self {
         let vs = nn::VarStore::new(device);
         let q = [0, 1].map(|i| {
-            critic_mlp(
+            mlp(
                 vs.root() / format!("q{i}"),
                 obs_dim + codes,
                 hidden,
@@ -139,7 +139,7 @@ impl Iql {
             .expect("same critic layout");
         target_critics.vs.freeze();
         let value_vs = nn::VarStore::new(device);
-        let value = critic_mlp(value_vs.root() / "v", obs_dim, hidden, 1, layer_norm);
+        let value = mlp(value_vs.root() / "v", obs_dim, hidden, 1, layer_norm);
         himaq_common::nets::initialise(&value_vs, init);
         // Made last, so the other networks' initial weights do not depend on it.
         let prior = (cfg.prior_kl_coefficient > 0.0).then(|| {
@@ -269,11 +269,12 @@ impl Iql {
             &b.rewards + (&b.terminals * -1.0 + 1.0) * next_v * self.gamma
         });
         let q = self.critics.forward(&b.states, &onehot);
+        // Q1's and Q2's MSE summed (the metric, as `separate` reports it); MAQ's
+        // loss takes their mean.
         let critic_loss = (&q - target.unsqueeze(0))
             .square()
             .mean_dim(1, false, Kind::Float)
-            .sum(Kind::Float)
-            / 2.0;
+            .sum(Kind::Float);
         // 3. Policy: advantage-weighted likelihood, plus the prior's KL.
         let weights = tch::no_grad(|| {
             (diff.detach() * self.cfg.temperature)
@@ -283,7 +284,7 @@ impl Iql {
         let log_probs = self.policy.logits(&b.states).log_softmax(1, Kind::Float);
         let prior_log_probs = self.prior_log_probs(&b.states);
         let (awr_loss, kl, entropy) = policy_terms(&log_probs, &b.codes, &weights, prior_log_probs);
-        let mut loss = &value_loss + &critic_loss + &awr_loss;
+        let mut loss = &value_loss + &critic_loss / 2.0 + &awr_loss;
         if let Some(kl) = &kl {
             loss = loss + kl * self.cfg.prior_kl_coefficient;
         }

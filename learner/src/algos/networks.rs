@@ -1,6 +1,7 @@
 //! Critic networks: an ensemble of MLPs obs -> hidden -> hidden -> codes (MAQ's
 //! critics), optionally with LayerNorm after each hidden layer (reference RLPD).
 
+use himaq_common::nets::mlp;
 use tch::nn::{self, Module};
 use tch::{Device, Tensor};
 
@@ -21,7 +22,7 @@ impl CriticEnsemble {
         let vs = nn::VarStore::new(device);
         let members = (0..critics)
             .map(|i| {
-                critic_mlp(
+                mlp(
                     vs.root() / format!("q{i}"),
                     obs_dim,
                     hidden,
@@ -62,28 +63,4 @@ impl CriticEnsemble {
 /// Each member's Q-values (B x codes).
 pub fn forward_members(members: &[nn::Sequential], obs: &Tensor) -> Vec<Tensor> {
     members.iter().map(|m| m.forward(obs)).collect()
-}
-
-/// Linear, [LayerNorm], ReLU, Linear, [LayerNorm], ReLU, Linear; layers named as
-/// PyTorch numbers an `nn.Sequential`'s.
-pub fn critic_mlp(
-    path: nn::Path,
-    input: usize,
-    hidden: usize,
-    output: usize,
-    layer_norm: bool,
-) -> nn::Sequential {
-    let (i, h, o) = (input as i64, hidden as i64, output as i64);
-    let mut seq = nn::seq().add(nn::linear(&path / "0", i, h, Default::default()));
-    if layer_norm {
-        seq = seq.add(nn::layer_norm(&path / "ln0", vec![h], Default::default()));
-    }
-    seq = seq
-        .add_fn(|x| x.relu())
-        .add(nn::linear(&path / "2", h, h, Default::default()));
-    if layer_norm {
-        seq = seq.add(nn::layer_norm(&path / "ln2", vec![h], Default::default()));
-    }
-    seq.add_fn(|x| x.relu())
-        .add(nn::linear(&path / "4", h, o, Default::default()))
 }

@@ -13,7 +13,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use himaq_common::config::{Algorithm as AlgorithmName, TrainConfig};
-use himaq_common::messages::Control;
+use himaq_common::messages::{Control, EpisodeId, EpisodeSummary};
 use himaq_common::run_dir::{self, MetricsLog};
 use himaq_common::transport::{self, RunShape, TransportError};
 use rand::SeedableRng;
@@ -241,10 +241,12 @@ pub fn run(
             if summary.evaluation != 0 {
                 st.counters.evaluation_episodes += 1;
                 // Only episodes of this round's policy (a late one of an earlier
-                // round, or of `himaq control evaluate`, is counted but not scored).
+                // round, or one of `himaq control evaluate`, is counted but not
+                // scored).
+                let selection = summary.evaluation == EpisodeSummary::SELECTION_EVALUATION;
                 if let Some(r) = round
                     .as_mut()
-                    .filter(|r| summary.policy_version >= r.policy_version)
+                    .filter(|r| selection && summary.policy_version >= r.policy_version)
                 {
                     r.add(summary);
                 }
@@ -488,7 +490,7 @@ fn take_transition(
     interval: &mut Interval,
 ) {
     check_order(streams, &mut st.counters, t);
-    let generation = (t.episode_id & ((1 << 40) - 1)) >> 24;
+    let generation = EpisodeId(t.episode_id).generation();
     st.next_generation = st.next_generation.max(generation + 1);
     *st.counters
         .transitions_per_actor

@@ -90,7 +90,7 @@ pub fn initial_state(
 
 /// What re-simulating one demo showed.
 #[derive(Debug, Clone, Serialize)]
-pub struct ReplayReport {
+pub struct ResimulationReport {
     pub episode: usize,
     pub length: usize,
     /// Sum of the re-simulated dense rewards.
@@ -112,11 +112,11 @@ pub struct ReplayReport {
 
 /// Replays one demo; returns the report and the re-simulated demo (re-simulated
 /// observations and rewards, clipped actions, the same initial state).
-pub fn replay(
+pub fn resimulate(
     env: &mut AdroitEnv,
     episode: usize,
     demo: &Demonstration,
-) -> Result<(ReplayReport, Demonstration), ReplayError> {
+) -> Result<(ResimulationReport, Demonstration), ReplayError> {
     let task = env.task();
     let init = demo
         .init_state
@@ -171,7 +171,7 @@ pub fn replay(
         .rows()
         .map(|obs| task.goal_from_observation(obs))
         .collect();
-    let report = ReplayReport {
+    let report = ResimulationReport {
         episode,
         length,
         return_,
