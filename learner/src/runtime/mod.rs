@@ -114,26 +114,10 @@ pub fn run(
         )));
     }
     if cfg.train.algo == AlgorithmName::Iql && cfg.iql.shared_replay && !resume {
-        // MAQ's IQL: one ring holds the human windows, then the online
-        // transitions, which overwrite the windows once it is full.
-        if human.len() >= online.capacity() {
-            return Err(LearnerError::NoData(format!(
-                "iql.replay_capacity = {} cannot hold the {} human windows and any online transition",
-                online.capacity(),
-                human.len()
-            )));
-        }
-        online.extend_from(human);
+        share_replay(&mut online, human)?;
     }
     let mut book = Bookkeeping::open(cfg, run_dir, checkpoints, st.elapsed_s)?;
     let node = transport::node("learner")?;
-    let transitions = transport::TransitionReceiver::new(&node, run_id, &shape)?;
-    let weights = transport::WeightsSender::new(&node, run_id, &shape)?;
-    let episodes = transport::EpisodeReceiver::new(&node, run_id, &shape)?;
-    let control = transport::ControlSender::new(&node, run_id, &shape)?;
-    let mut streams: HashMap<u32, ActorStream> = HashMap::new();
-    let launcher = run_dir::ParentWatch::new();
-
     let guard = match cfg.train.algo {
         AlgorithmName::Iql => "--set iql.critic_layer_norm=true",
         _ => "--set sac.critic_layer_norm=true",
@@ -146,41 +130,144 @@ pub fn run(
     };
     offline_stage(&mut book, &mut watch, algo, data, &mut rng, &mut st, stop)?;
 
-    // Online stage. Until the warm-up is over no weights are published and the
-    // actors pick uniformly random codes; IQL has no warm-up.
-    let warmup = if cfg.train.algo == AlgorithmName::Iql {
-        0
-    } else {
-        cfg.train.warmup_decisions
+    let mut stage = OnlineStage {
+        transitions: transport::TransitionReceiver::new(&node, run_id, &shape)?,
+        weights: transport::WeightsSender::new(&node, run_id, &shape)?,
+        episodes: transport::EpisodeReceiver::new(&node, run_id, &shape)?,
+        control: transport::ControlSender::new(&node, run_id, &shape)?,
+        launcher: run_dir::ParentWatch::new(),
+        // Until the warm-up is over no weights are published and the actors pick
+        // uniformly random codes; IQL has no warm-up.
+        warmup: match cfg.train.algo {
+            AlgorithmName::Iql => 0,
+            _ => cfg.train.warmup_decisions,
+        },
+        utd: algo.updates_per_decision(),
+        interval: Interval::new(&st.counters),
+        cfg,
+        algo,
+        online,
+        human,
+        rng,
+        st,
+        book,
+        watch,
+        streams: HashMap::new(),
+        round: None,
+        published: false,
+        starved: false,
+        last_connect: Instant::now(),
     };
-    let utd = algo.updates_per_decision();
-    let mut published = false;
-    let publish = |st: &mut LoopState, algo: &dyn Algorithm| -> Result<(), LearnerError> {
-        st.counters.weights_version += 1;
-        weights.send(st.counters.weights_version, &algo.policy().flat_params())?;
-        Ok(())
-    };
-    let mut round: Option<Round> = None;
-    let mut last_connect = Instant::now();
-    let mut interval = Interval::new(&st.counters);
-    let mut starved = false;
-    loop {
-        // The last round drains what is waiting, writes the final metrics line
-        // and checkpoints, so that a run always ends with both.
-        let finishing = stop.load(Ordering::Relaxed)
-            || st.counters.macro_decisions >= cfg.train.macro_decisions
-            || {
-                let gone = !launcher.parent_alive();
-                if gone {
-                    tracing::warn!("the launcher is gone: checkpointing and stopping");
-                }
-                gone
-            };
-        // Hold the UTD ratio: while the updates lag the decisions by more than a
-        // round's worth, take no new transitions, so that the actors wait on
-        // backpressure instead of outrunning the learner.
-        let due_now = ((st.counters.macro_decisions.saturating_sub(warmup)) as f64 * utd) as u64;
-        let behind = published && !starved && st.online_updates + MAX_LAG_UPDATES < due_now;
+    stage.run(stop)?;
+    let OnlineStage {
+        mut book,
+        mut st,
+        algo,
+        online,
+        rng,
+        ..
+    } = stage;
+    book.save(&mut st, algo, &online, &rng)?;
+    Ok(st.counters)
+}
+
+/// MAQ's IQL: one ring holds the human windows, then the online transitions,
+/// which overwrite the windows once it is full.
+fn share_replay(online: &mut Replay, human: &Replay) -> Result<(), LearnerError> {
+    if human.len() >= online.capacity() {
+        return Err(LearnerError::NoData(format!(
+            "iql.replay_capacity = {} cannot hold the {} human windows and any online transition",
+            online.capacity(),
+            human.len()
+        )));
+    }
+    online.extend_from(human);
+    Ok(())
+}
+
+/// The online stage: receive, update, evaluate, log, checkpoint, until the
+/// budget, a stop, or the launcher's end.
+struct OnlineStage<'a> {
+    cfg: &'a TrainConfig,
+    algo: &'a mut dyn Algorithm,
+    online: Replay,
+    human: &'a Replay,
+    rng: rand_chacha::ChaCha8Rng,
+    st: LoopState,
+    book: Bookkeeping<'a>,
+    watch: ValueWatch,
+    transitions: transport::TransitionReceiver,
+    weights: transport::WeightsSender,
+    episodes: transport::EpisodeReceiver,
+    control: transport::ControlSender,
+    launcher: run_dir::ParentWatch,
+    streams: HashMap<u32, ActorStream>,
+    round: Option<Round>,
+    interval: Interval,
+    warmup: u64,
+    utd: f64,
+    /// Whether weights went out yet (the end of the warm-up).
+    published: bool,
+    /// The last update found too little data to batch.
+    starved: bool,
+    last_connect: Instant,
+}
+
+impl OnlineStage<'_> {
+    fn run(&mut self, stop: &AtomicBool) -> Result<(), LearnerError> {
+        loop {
+            // The last round drains what is waiting, writes the final metrics
+            // line and checkpoints, so that a run always ends with both.
+            let finishing = self.finishing(stop);
+            let got = self.receive_transitions(finishing)?;
+            if !self.published && self.st.counters.macro_decisions >= self.warmup {
+                self.publish()?;
+                self.published = true;
+            }
+            if self.published && !finishing {
+                self.update_at_ratio()?;
+            }
+            self.receive_episodes()?;
+            self.evaluate_if_due(finishing)?;
+            if finishing || self.book.last_log.elapsed() >= self.book.log_every {
+                self.log()?;
+            }
+            if finishing {
+                return Ok(());
+            }
+            self.book
+                .checkpoint_if_due(&mut self.st, self.algo, &self.online, &self.rng)?;
+            if got == 0 {
+                self.idle()?;
+            }
+        }
+    }
+
+    fn finishing(&self, stop: &AtomicBool) -> bool {
+        if stop.load(Ordering::Relaxed)
+            || self.st.counters.macro_decisions >= self.cfg.train.macro_decisions
+        {
+            return true;
+        }
+        let gone = !self.launcher.parent_alive();
+        if gone {
+            tracing::warn!("the launcher is gone: checkpointing and stopping");
+        }
+        gone
+    }
+
+    /// Updates the UTD ratio asks for by now.
+    fn updates_due(&self) -> u64 {
+        (self.st.counters.macro_decisions.saturating_sub(self.warmup) as f64 * self.utd) as u64
+    }
+
+    /// Takes what the actors sent (all of it when finishing). While the updates
+    /// lag the decisions by more than a round's worth it takes none, so that the
+    /// actors wait on backpressure instead of outrunning the learner.
+    fn receive_transitions(&mut self, finishing: bool) -> Result<usize, LearnerError> {
+        let behind = self.published
+            && !self.starved
+            && self.st.online_updates + MAX_LAG_UPDATES < self.updates_due();
         let take = if finishing {
             usize::MAX
         } else if behind {
@@ -190,118 +277,137 @@ pub fn run(
         };
         let mut got = 0;
         while got < take {
-            let Some(received) = transitions.try_recv()? else {
+            let Some(received) = self.transitions.try_recv()? else {
                 break;
             };
             got += 1;
             match received {
                 Ok(t) => {
-                    take_transition(&t, &mut st, &mut streams, &mut interval);
+                    take_transition(&t, &mut self.st, &mut self.streams, &mut self.interval);
                     if !t.flags.unstable {
-                        online.push(&t, cfg.train.time_limit);
-                        watch.see_reward(t.reward);
+                        self.online.push(&t, self.cfg.train.time_limit);
+                        self.watch.see_reward(t.reward);
                     }
                 }
                 Err(err) => {
-                    st.counters.corrupt_transitions += 1;
+                    self.st.counters.corrupt_transitions += 1;
                     tracing::warn!("dropping a transition: {err}");
                 }
             }
         }
-        if !published && st.counters.macro_decisions >= warmup {
-            publish(&mut st, algo)?;
-            published = true;
-        }
-        // Updates at the UTD ratio, bounded per round so receiving keeps pace.
-        if published && !finishing {
-            let due = ((st.counters.macro_decisions.saturating_sub(warmup)) as f64 * utd) as u64;
-            let mut done = 0;
-            while st.online_updates < due && done < 64 {
-                let data = Data {
-                    online: &online,
-                    human,
-                };
-                let Some(stats) = algo.update(&data, &mut rng) else {
-                    // Too little data to batch yet: keep receiving meanwhile.
-                    starved = true;
-                    break;
-                };
-                starved = false;
-                check_finite(&stats, "online", st.online_updates)?;
-                book.means.add(&stats);
-                st.online_updates += 1;
-                st.counters.updates += 1;
-                done += 1;
-                if st.counters.updates % cfg.runtime.publish_weights_every == 0 {
-                    publish(&mut st, algo)?;
-                }
+        Ok(got)
+    }
+
+    /// The updates that are due, at most 64 a round so that receiving keeps
+    /// pace; weights go out every `runtime.publish_weights_every`.
+    fn update_at_ratio(&mut self) -> Result<(), LearnerError> {
+        let due = self.updates_due();
+        let mut done = 0;
+        while self.st.online_updates < due && done < 64 {
+            let data = Data {
+                online: &self.online,
+                human: self.human,
+            };
+            let Some(stats) = self.algo.update(&data, &mut self.rng) else {
+                // Too little data to batch yet: keep receiving meanwhile.
+                self.starved = true;
+                return Ok(());
+            };
+            self.starved = false;
+            check_finite(&stats, "online", self.st.online_updates)?;
+            self.book.means.add(&stats);
+            self.st.online_updates += 1;
+            self.st.counters.updates += 1;
+            done += 1;
+            if self.st.counters.updates % self.cfg.runtime.publish_weights_every == 0 {
+                self.publish()?;
             }
         }
-        while let Some(summary) = episodes.try_recv()? {
-            if summary.evaluation != 0 {
-                st.counters.evaluation_episodes += 1;
-                // Only episodes of this round's policy (a late one of an earlier
-                // round, or one of `himaq control evaluate`, is counted but not
-                // scored).
-                let selection = summary.evaluation == EpisodeSummary::SELECTION_EVALUATION;
-                if let Some(r) = round
-                    .as_mut()
-                    .filter(|r| selection && summary.policy_version >= r.policy_version)
-                {
-                    r.add(summary);
-                }
+        Ok(())
+    }
+
+    fn publish(&mut self) -> Result<(), LearnerError> {
+        self.st.counters.weights_version += 1;
+        self.weights
+            .send(self.st.counters.weights_version, &self.algo.policy().flat_params())?;
+        Ok(())
+    }
+
+    /// Episode summaries: training episodes into the interval's figures,
+    /// selection-round episodes into the open round.
+    fn receive_episodes(&mut self) -> Result<(), LearnerError> {
+        while let Some(summary) = self.episodes.try_recv()? {
+            if summary.evaluation == 0 {
+                self.st.counters.episodes += 1;
+                self.interval.episodes.add(&summary);
                 continue;
             }
-            st.counters.episodes += 1;
-            interval.episodes.add(&summary);
-        }
-        // A round ends when every episode came back, or, short of some (an actor
-        // restarted mid-round), when the next one is due.
-        let evaluation_due = cfg.train.eval_episodes > 0
-            && published
-            && !finishing
-            && st.counters.macro_decisions >= st.next_evaluation_at;
-        if round
-            .as_ref()
-            .is_some_and(|r| r.complete() || evaluation_due)
-        {
-            let done = round.take().expect("a round in progress");
-            if let Some(result) =
-                close_round(done, cfg.train.select_by, &book.checkpoints, algo, &mut st)?
+            self.st.counters.evaluation_episodes += 1;
+            // Only episodes of this round's policy (a late one of an earlier
+            // round, or one of `himaq control evaluate`, is counted but not
+            // scored).
+            let selection = summary.evaluation == EpisodeSummary::SELECTION_EVALUATION;
+            if let Some(r) = self
+                .round
+                .as_mut()
+                .filter(|r| selection && summary.policy_version >= r.policy_version)
             {
-                interval.evaluation = Some(result);
+                r.add(summary);
             }
         }
-        // Evaluation rounds: fresh weights, then each actor's share of episodes.
-        if evaluation_due {
-            publish(&mut st, algo)?;
-            round = Some(open_round(cfg, algo, &control, &mut st)?);
-        }
-        if finishing || book.last_log.elapsed() >= book.log_every {
-            let mut record = interval.record(&st, published, &online, human, book.since_log());
-            book.means.drain_into(&mut record);
-            watch.annotate(&mut record, algo);
-            record["elapsed_s"] = book.started.elapsed().as_secs_f64().into();
-            book.metrics.write(&record)?;
-            progress_line(cfg, &st.counters, &record, &interval, book.since_log());
-            interval = Interval::new(&st.counters);
-            book.last_log = Instant::now();
-        }
-        if finishing {
-            break;
-        }
-        book.checkpoint_if_due(&mut st, algo, &online, &rng)?;
-        if got == 0 {
-            // Idle: an actor that connected after the last publish gets the policy.
-            if published && last_connect.elapsed() >= Duration::from_millis(20) {
-                weights.connect_new_subscribers()?;
-                last_connect = Instant::now();
-            }
-            std::thread::sleep(Duration::from_micros(200));
-        }
+        Ok(())
     }
-    book.save(&mut st, algo, &online, &rng)?;
-    Ok(st.counters)
+
+    /// Closes the round in progress when every episode came back, or, short of
+    /// some (an actor restarted mid-round), when the next is due; opens the
+    /// next with fresh weights.
+    fn evaluate_if_due(&mut self, finishing: bool) -> Result<(), LearnerError> {
+        let due = self.cfg.train.eval_episodes > 0
+            && self.published
+            && !finishing
+            && self.st.counters.macro_decisions >= self.st.next_evaluation_at;
+        if self.round.as_ref().is_some_and(|r| r.complete() || due) {
+            let done = self.round.take().expect("a round in progress");
+            let rule = self.cfg.train.select_by;
+            if let Some(result) =
+                close_round(done, rule, &self.book.checkpoints, self.algo, &mut self.st)?
+            {
+                self.interval.evaluation = Some(result);
+            }
+        }
+        if due {
+            self.publish()?;
+            self.round = Some(open_round(self.cfg, self.algo, &self.control, &mut self.st)?);
+        }
+        Ok(())
+    }
+
+    /// A metrics line and the progress line.
+    fn log(&mut self) -> Result<(), LearnerError> {
+        let book = &mut self.book;
+        let mut record =
+            self.interval
+                .record(&self.st, self.published, &self.online, self.human, book.since_log());
+        book.means.drain_into(&mut record);
+        self.watch.annotate(&mut record, self.algo);
+        record["elapsed_s"] = book.started.elapsed().as_secs_f64().into();
+        book.metrics.write(&record)?;
+        progress_line(self.cfg, &self.st.counters, &record, &self.interval, book.since_log());
+        self.interval = Interval::new(&self.st.counters);
+        book.last_log = Instant::now();
+        Ok(())
+    }
+
+    /// Nothing arrived: an actor that connected after the last publish gets the
+    /// policy, and the loop yields the core for a moment.
+    fn idle(&mut self) -> Result<(), LearnerError> {
+        if self.published && self.last_connect.elapsed() >= Duration::from_millis(20) {
+            self.weights.connect_new_subscribers()?;
+            self.last_connect = Instant::now();
+        }
+        std::thread::sleep(Duration::from_micros(200));
+        Ok(())
+    }
 }
 
 /// The loop state to start from: the checkpoint's (with the networks, optimiser
