@@ -158,21 +158,44 @@ impl DiscreteSac {
         })
     }
 
-    /// One update on a given batch (online rows first, then human rows).
+    /// One update on a given batch (online rows first, then human rows), in the
+    /// order of the file's header.
     pub fn update_on(&mut self, b: &Batch, rng: &mut ChaCha8Rng) -> UpdateStats {
         let alpha = self.temperature();
-        let parallel = self.parallel;
+        let forward = self.forward(b, rng);
+        let target = self.soft_target(b, &forward, alpha);
+        let critics = self.critic_step(b, forward.q_members, &target);
+        let (actor_loss, entropy) = self.actor_step(b, &forward.log_probs, alpha);
+        if self.cfg.learn_temperature {
+            let loss = &self.log_temperature * (entropy - self.target_entropy);
+            self.temperature_opt.backward_step(&loss);
+        }
+        let mut stats = vec![
+            ("critic_loss", critics.loss),
+            ("actor_loss", actor_loss),
+            (
+                "q_mean",
+                critics.q_taken.mean(Kind::Float).double_value(&[]),
+            ),
+            ("target_mean", target.mean(Kind::Float).double_value(&[])),
+            ("entropy", entropy),
+            ("temperature", alpha),
+        ];
+        stats.extend(self.human_half_stats(b, &forward.log_probs, &critics.q_all));
+        UpdateStats(stats)
+    }
 
-        // 1. The forward passes nothing of this update changes, in two halves: here
-        //    the actor (at s' for the target, at s for its own loss) and the first
-        //    critics; there the target critics and the other critics.
+    /// The forward passes nothing of this update changes, in two halves: here
+    /// the actor (at s' for the target, at s for its own loss) and the first
+    /// critics; there the target critics and the other critics.
+    fn forward(&mut self, b: &Batch, rng: &mut ChaCha8Rng) -> Forward {
         let (front, back) = self.critics.halves_mut();
         let (actor, targets) = (&self.actor, &mut self.target_critics);
         let subset = self.cfg.target_subset;
         let (states_there, next_states_there) =
             (b.states.shallow_clone(), b.next_states.shallow_clone());
         let ((next_log_probs, log_probs, mut q_members), (next_q, q_back)) = join(
-            parallel,
+            self.parallel,
             || {
                 let next_log_probs =
                     tch::no_grad(|| actor.logits(&b.next_states).log_softmax(1, Kind::Float));
@@ -186,20 +209,27 @@ impl DiscreteSac {
             },
         );
         q_members.extend(q_back);
+        Forward {
+            next_log_probs,
+            log_probs,
+            next_q,
+            q_members,
+        }
+    }
 
-        // The soft Bellman target through the policy's expectation at s'.
-        let target: Tensor = tch::no_grad(|| {
-            let next_probs = next_log_probs.exp();
-            let next_value = (next_probs * (next_q - &next_log_probs * alpha)).sum_dim_intlist(
-                1,
-                false,
-                Kind::Float,
-            );
+    /// 1. The soft Bellman target through the policy's expectation at s'.
+    fn soft_target(&self, b: &Batch, f: &Forward, alpha: f64) -> Tensor {
+        tch::no_grad(|| {
+            let next_probs = f.next_log_probs.exp();
+            let next_value = (next_probs * (&f.next_q - &f.next_log_probs * alpha))
+                .sum_dim_intlist(1, false, Kind::Float);
             &b.rewards + (&b.terminals * -1.0 + 1.0) * next_value * self.gamma
-        });
+        })
+    }
 
-        // 2. Critics regress onto it, each member's loss back-propagated on the
-        //    thread that computed its forward pass.
+    /// 2. Critics regress onto the target, each member's loss back-propagated on
+    ///    the thread that computed its forward pass.
+    fn critic_step(&mut self, b: &Batch, q_members: Vec<Tensor>, target: &Tensor) -> CriticStep {
         let codes = b.codes.unsqueeze(1);
         let q_taken: Vec<Tensor> = q_members
             .iter()
@@ -207,23 +237,30 @@ impl DiscreteSac {
             .collect();
         let losses: Vec<Tensor> = q_taken
             .iter()
-            .map(|q| (q - &target).square().mean(Kind::Float))
+            .map(|q| (q - target).square().mean(Kind::Float))
             .collect();
         let half = self.critics.front_len();
         let losses_there: Vec<Tensor> = losses[half..].iter().map(|l| l.shallow_clone()).collect();
         self.critic_opt.zero_grad();
         join(
-            parallel,
+            self.parallel,
             || losses[..half].iter().for_each(|l| l.backward()),
             move || losses_there.iter().for_each(|l| l.backward()),
         );
-        self.critic_opt.step_on(parallel);
-        let critic_loss: f64 = losses.iter().map(|l| l.double_value(&[])).sum();
-        let q_all = Tensor::stack(&q_members, 0).detach();
-        let q_taken = Tensor::stack(&q_taken, 0).detach();
+        self.critic_opt.step_on(self.parallel);
+        CriticStep {
+            loss: losses.iter().map(|l| l.double_value(&[])).sum(),
+            q_all: Tensor::stack(&q_members, 0).detach(),
+            q_taken: Tensor::stack(&q_taken, 0).detach(),
+        }
+    }
 
-        // 3. Actor: the expected soft advantage under its own distribution, against
-        //    the updated critics.
+    /// 3. The actor: the expected soft advantage under its own distribution,
+    ///    against the updated critics; its step beside (5, every
+    ///    `target_update_every` updates) the target critics' Polyak step, since
+    ///    neither reads what the other writes. Returns its loss and entropy.
+    fn actor_step(&mut self, b: &Batch, log_probs: &Tensor, alpha: f64) -> (f64, f64) {
+        let parallel = self.parallel;
         let (front, back) = self.critics.halves_mut();
         let states_there = b.states.shallow_clone();
         let (mut q_now, q_back) = join(
@@ -241,11 +278,9 @@ impl DiscreteSac {
             }
         });
         let probs = log_probs.exp();
-        let actor_loss = (&probs * (&log_probs * alpha - q_pi))
+        let actor_loss = (&probs * (log_probs * alpha - q_pi))
             .sum_dim_intlist(1, false, Kind::Float)
             .mean(Kind::Float);
-        // The actor's step and (5, every `target_update_every` updates) the target
-        // critics' at once: neither reads what the other writes.
         self.updates += 1;
         let polyak_due = self.updates.is_multiple_of(self.cfg.target_update_every);
         let (actor_opt, tau, fused) = (&mut self.actor_opt, self.cfg.tau, self.fused);
@@ -260,63 +295,65 @@ impl DiscreteSac {
             },
         );
         let entropy = tch::no_grad(|| {
-            -(&probs * &log_probs)
+            -(&probs * log_probs)
                 .sum_dim_intlist(1, false, Kind::Float)
                 .mean(Kind::Float)
-        })
-        .double_value(&[]);
-
-        // 4. Temperature towards the target entropy.
-        if self.cfg.learn_temperature {
-            let loss = &self.log_temperature * (entropy - self.target_entropy);
-            self.temperature_opt.backward_step(&loss);
-        }
-
-        // How often the policy's argmax is the human's code on the human half: a
-        // learning signal a person (and the CI test) can read off the metrics.
-        let human_rows = b.states.size()[0] - self.online_rows() as i64;
-        let mut extra = Vec::new();
-        if human_rows > 0 {
-            let agree = tch::no_grad(|| {
-                log_probs
-                    .narrow(0, self.online_rows() as i64, human_rows)
-                    .argmax(1, false)
-                    .eq_tensor(&b.codes.narrow(0, self.online_rows() as i64, human_rows))
-                    .to_kind(Kind::Float)
-                    .mean(Kind::Float)
-                    .double_value(&[])
-            });
-            extra.push(("human_agreement", agree));
-            // The critics' advantage of the human's code over the average code at
-            // human states: rises above 0 as they learn what the human data shows.
-            let gap = tch::no_grad(|| {
-                let q = q_all
-                    .amin(0, false)
-                    .narrow(0, self.online_rows() as i64, human_rows);
-                let taken = q.gather(
-                    1,
-                    &b.codes
-                        .narrow(0, self.online_rows() as i64, human_rows)
-                        .unsqueeze(1),
-                    false,
-                );
-                (taken.squeeze_dim(1) - q.mean_dim(1, false, Kind::Float))
-                    .mean(Kind::Float)
-                    .double_value(&[])
-            });
-            extra.push(("human_advantage", gap));
-        }
-        let mut stats = vec![
-            ("critic_loss", critic_loss),
-            ("actor_loss", actor_loss.double_value(&[])),
-            ("q_mean", q_taken.mean(Kind::Float).double_value(&[])),
-            ("target_mean", target.mean(Kind::Float).double_value(&[])),
-            ("entropy", entropy),
-            ("temperature", alpha),
-        ];
-        stats.extend(extra);
-        UpdateStats(stats)
+        });
+        (actor_loss.double_value(&[]), entropy.double_value(&[]))
     }
+
+    /// On the human rows: how often the policy's argmax is the human's code, and
+    /// the critics' advantage of the human's code over the average code. Both
+    /// rise as the networks learn what the human data shows: a learning signal a
+    /// person (and the CI test) can read off the metrics.
+    fn human_half_stats(
+        &self,
+        b: &Batch,
+        log_probs: &Tensor,
+        q_all: &Tensor,
+    ) -> Vec<(&'static str, f64)> {
+        let online = self.online_rows() as i64;
+        let human_rows = b.states.size()[0] - online;
+        if human_rows <= 0 {
+            return Vec::new();
+        }
+        tch::no_grad(|| {
+            let codes = b.codes.narrow(0, online, human_rows);
+            let agree = log_probs
+                .narrow(0, online, human_rows)
+                .argmax(1, false)
+                .eq_tensor(&codes)
+                .to_kind(Kind::Float)
+                .mean(Kind::Float)
+                .double_value(&[]);
+            let q = q_all.amin(0, false).narrow(0, online, human_rows);
+            let taken = q.gather(1, &codes.unsqueeze(1), false).squeeze_dim(1);
+            let gap = (taken - q.mean_dim(1, false, Kind::Float))
+                .mean(Kind::Float)
+                .double_value(&[]);
+            vec![("human_agreement", agree), ("human_advantage", gap)]
+        })
+    }
+}
+
+/// What the update's first forward passes give the later steps.
+struct Forward {
+    next_log_probs: Tensor,
+    log_probs: Tensor,
+    /// min over the target subset at s' (B x codes).
+    next_q: Tensor,
+    /// Each critic's Q at s (B x codes), with gradient.
+    q_members: Vec<Tensor>,
+}
+
+/// What the critics' step leaves for the metrics.
+struct CriticStep {
+    /// The members' MSE losses, summed.
+    loss: f64,
+    /// Every member's Q at s (critics x B x codes).
+    q_all: Tensor,
+    /// Every member's Q of the batch's codes (critics x B).
+    q_taken: Tensor,
 }
 
 /// min over a random subset of the target critics: (B x codes).

@@ -328,8 +328,10 @@ impl OnlineStage<'_> {
 
     fn publish(&mut self) -> Result<(), LearnerError> {
         self.st.counters.weights_version += 1;
-        self.weights
-            .send(self.st.counters.weights_version, &self.algo.policy().flat_params())?;
+        self.weights.send(
+            self.st.counters.weights_version,
+            &self.algo.policy().flat_params(),
+        )?;
         Ok(())
     }
 
@@ -377,7 +379,12 @@ impl OnlineStage<'_> {
         }
         if due {
             self.publish()?;
-            self.round = Some(open_round(self.cfg, self.algo, &self.control, &mut self.st)?);
+            self.round = Some(open_round(
+                self.cfg,
+                self.algo,
+                &self.control,
+                &mut self.st,
+            )?);
         }
         Ok(())
     }
@@ -385,14 +392,24 @@ impl OnlineStage<'_> {
     /// A metrics line and the progress line.
     fn log(&mut self) -> Result<(), LearnerError> {
         let book = &mut self.book;
-        let mut record =
-            self.interval
-                .record(&self.st, self.published, &self.online, self.human, book.since_log());
+        let mut record = self.interval.record(
+            &self.st,
+            self.published,
+            &self.online,
+            self.human,
+            book.since_log(),
+        );
         book.means.drain_into(&mut record);
         self.watch.annotate(&mut record, self.algo);
         record["elapsed_s"] = book.started.elapsed().as_secs_f64().into();
         book.metrics.write(&record)?;
-        progress_line(self.cfg, &self.st.counters, &record, &self.interval, book.since_log());
+        progress_line(
+            self.cfg,
+            &self.st.counters,
+            &record,
+            &self.interval,
+            book.since_log(),
+        );
         self.interval = Interval::new(&self.st.counters);
         book.last_log = Instant::now();
         Ok(())
