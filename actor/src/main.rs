@@ -54,6 +54,7 @@ fn main() -> anyhow::Result<()> {
 }
 
 fn run(args: &Args, cfg: &TrainConfig, stop: &Arc<AtomicBool>) -> anyhow::Result<()> {
+    let started = std::time::Instant::now();
     let codebook = MacroVqVae::load_for_training(cfg, Device::Cpu)?;
     let task = cfg.run.task;
     let env = AdroitEnv::new(task, &assets::locate(cfg.data.assets.as_deref())?)?;
@@ -163,9 +164,16 @@ fn run(args: &Args, cfg: &TrainConfig, stop: &Arc<AtomicBool>) -> anyhow::Result
             episodes.send(summary)?;
         }
     }
+    // What this actor cost: env steps per CPU second is the physics rate under
+    // the policy's own actions (contacts make it slower than random actions).
+    let (cpu_s, wall_s) = (himaq_common::cpu::process_cpu_seconds(), started.elapsed().as_secs_f64());
     tracing::info!(
         actor = args.actor_id,
         macro_steps = actor.macro_steps,
+        env_steps = actor.env_steps,
+        cpu_s = format!("{cpu_s:.1}"),
+        wall_s = format!("{wall_s:.1}"),
+        env_steps_per_cpu_s = format!("{:.0}", actor.env_steps as f64 / cpu_s),
         "actor stopping"
     );
     vitals.stopping.store(true, Ordering::Relaxed);

@@ -3,6 +3,7 @@
 //! - [`codebook`]: the macro-action VQ-VAE (HiMAQ's two levels, MAQ's one);
 //! - [`task`]: the four Adroit tasks and their dimensions;
 //! - [`config`]: typed run configuration (TOML + `--set` overrides, validated);
+//! - [`cpu`]: this process's CPU time;
 //! - [`logging`]: the tracing subscriber every binary installs;
 //! - [`transport`]: the run's iceoryx2 services;
 //! - [`torch_runtime`]: libtorch facts and device selection;
@@ -17,6 +18,7 @@
 
 pub mod codebook;
 pub mod config;
+pub mod cpu;
 pub mod demos;
 pub mod logging;
 pub mod messages;

@@ -100,7 +100,8 @@ fn main() -> anyhow::Result<()> {
     };
     let counters = runtime::run(inputs, algo.as_mut(), &stop)?;
     tracing::info!(
-        "learner done: {} macro decisions, {} updates, {} episodes, {} dropped, {} corrupt, {} out of order",
+        "learner done: {:.1} CPU seconds; {} macro decisions, {} updates, {} episodes, {} dropped, {} corrupt, {} out of order",
+        himaq_common::cpu::process_cpu_seconds(),
         counters.macro_decisions,
         counters.updates,
         counters.episodes,

@@ -157,6 +157,7 @@ pub fn run(
         published: false,
         starved: false,
         last_connect: Instant::now(),
+        cpu_at_log: himaq_common::cpu::process_cpu_seconds(),
     };
     stage.run(stop)?;
     let OnlineStage {
@@ -211,6 +212,8 @@ struct OnlineStage<'a> {
     /// The last update found too little data to batch.
     starved: bool,
     last_connect: Instant,
+    /// This process's CPU seconds at the last metrics line.
+    cpu_at_log: f64,
 }
 
 impl OnlineStage<'_> {
@@ -402,6 +405,10 @@ impl OnlineStage<'_> {
         book.means.drain_into(&mut record);
         self.watch.annotate(&mut record, self.algo);
         record["elapsed_s"] = book.started.elapsed().as_secs_f64().into();
+        // The share of one core the learner took over the interval.
+        let cpu = himaq_common::cpu::process_cpu_seconds();
+        record["learner_cpu_share"] = ((cpu - self.cpu_at_log) / book.since_log()).into();
+        self.cpu_at_log = cpu;
         book.metrics.write(&record)?;
         progress_line(
             self.cfg,
