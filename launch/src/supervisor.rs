@@ -105,18 +105,7 @@ async fn supervise_async(
     run_dir: &Path,
     resume_generation: Option<u64>,
 ) -> anyhow::Result<ExitCode> {
-    let bin_dir = std::env::current_exe()?
-        .parent()
-        .context("binary folder")?
-        .to_path_buf();
-    let (learner_bin, actor_bin) = (bin_dir.join("himaq-learner"), bin_dir.join("himaq-actor"));
-    for bin in [&learner_bin, &actor_bin] {
-        anyhow::ensure!(
-            bin.is_file(),
-            "{} is missing: build the workspace (cargo build --release --workspace --bins)",
-            bin.display()
-        );
-    }
+    let (learner_bin, actor_bin) = binaries()?;
     let (mut interrupt, mut terminate_signal) = (
         unix_signal(SignalKind::interrupt())?,
         unix_signal(SignalKind::terminate())?,
@@ -130,9 +119,6 @@ async fn supervise_async(
         serde_json::json!({ "run_id": run_id, "launcher_pid": std::process::id(), "actors": cfg.runtime.actors }).to_string(),
     )?;
     let health = transport::HeartbeatReceiver::new(&node, &run_id, &shape)?;
-    let cores = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1);
 
     let mut learner_command = child_command(&learner_bin, None);
     learner_command
@@ -143,123 +129,41 @@ async fn supervise_async(
         learner_command.arg("--resume");
     }
     let mut learner = learner_command.spawn().context("starting the learner")?;
-    let spawn_actor = |slot: &mut ActorSlot| -> anyhow::Result<()> {
-        let core = cfg.runtime.pin_cores.then_some(slot.id as usize % cores);
-        let child = child_command(&actor_bin, core)
-            .arg("--run-dir")
-            .arg(run_dir)
-            .args([
-                "--run-id",
-                &run_id,
-                "--actor-id",
-                &slot.id.to_string(),
-                "--generation",
-                &slot.generation.to_string(),
-            ])
-            .spawn()
-            .with_context(|| format!("starting actor {}", slot.id))?;
-        tracing::info!(
-            actor = slot.id,
-            generation = slot.generation,
-            pid = child.id().unwrap_or(0),
-            "actor started"
-        );
-        slot.child = Some(child);
-        slot.started = Instant::now();
-        slot.last_heartbeat = Instant::now();
-        Ok(())
+    let mut actors = ActorPool {
+        launch: ActorLaunch {
+            cfg,
+            binary: actor_bin,
+            run_dir,
+            run_id: &run_id,
+            cores: std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1),
+        },
+        timeout: Duration::from_millis(cfg.runtime.heartbeat_timeout_ms),
+        // A starting actor loads MuJoCo and its networks before its first heartbeat.
+        startup_grace: Duration::from_millis(cfg.runtime.heartbeat_timeout_ms)
+            .max(Duration::from_secs(20)),
+        slots: Vec::new(),
     };
-    let mut actors: Vec<ActorSlot> = (0..cfg.runtime.actors as u32)
-        .map(|id| ActorSlot {
-            id,
-            child: None,
-            generation: resume_generation.unwrap_or(0),
-            restart_at: None,
-            backoff: Duration::from_millis(500),
-            last_heartbeat: Instant::now(),
-            started: Instant::now(),
-            finished: false,
-        })
-        .collect();
-    for slot in &mut actors {
-        spawn_actor(slot)?;
-    }
+    actors.start(resume_generation.unwrap_or(0))?;
 
-    let timeout = Duration::from_millis(cfg.runtime.heartbeat_timeout_ms);
-    // A starting actor loads MuJoCo and its networks before its first heartbeat.
-    let startup_grace = timeout.max(Duration::from_secs(20));
-    let mut learner_status = None;
     let mut tick = tokio::time::interval(TICK);
-    loop {
+    let learner_status = loop {
         tokio::select! {
             _ = tick.tick() => {}
-            _ = interrupt.recv() => { tracing::info!("Ctrl-C: stopping the run"); break; }
-            _ = terminate_signal.recv() => { tracing::info!("SIGTERM: stopping the run"); break; }
+            _ = interrupt.recv() => { tracing::info!("Ctrl-C: stopping the run"); break None; }
+            _ = terminate_signal.recv() => { tracing::info!("SIGTERM: stopping the run"); break None; }
         }
-        while let Some(beat) = health.try_recv()? {
-            if let Some(slot) = actors.iter_mut().find(|s| s.id == beat.actor_id) {
-                if slot
-                    .child
-                    .as_ref()
-                    .is_some_and(|c| c.id() == Some(beat.pid))
-                {
-                    slot.last_heartbeat = Instant::now();
-                }
-            }
-        }
+        actors.take_heartbeats(&health)?;
         if let Some(status) = learner.try_wait()? {
-            learner_status = Some(status);
-            break;
+            break Some(status);
         }
-        if actors.iter().all(|slot| slot.finished) {
+        if actors.slots.iter().all(|slot| slot.finished) {
             tracing::info!("every actor stopped: stopping the run");
-            break;
+            break None;
         }
-        for slot in &mut actors {
-            let exited = match slot.child.as_mut() {
-                Some(child) => child.try_wait()?,
-                None => None,
-            };
-            if exited.is_some_and(|status| status.success()) {
-                // A clean exit is an actor told to stop (`himaq control RUN stop`).
-                tracing::info!(actor = slot.id, "actor stopped");
-                slot.child = None;
-                slot.finished = true;
-                continue;
-            }
-            let silent = slot.child.is_some()
-                && slot.last_heartbeat.elapsed() > timeout
-                && slot.started.elapsed() > startup_grace;
-            if let Some(status) = exited {
-                tracing::warn!(
-                    actor = slot.id,
-                    "actor exited ({status}); restarting in {:?}",
-                    slot.backoff
-                );
-            } else if silent {
-                tracing::warn!(
-                    actor = slot.id,
-                    "no heartbeat for {:?}: killing and restarting",
-                    slot.last_heartbeat.elapsed()
-                );
-                if let Some(mut child) = slot.child.take() {
-                    let _ = child.kill().await;
-                }
-            } else {
-                if slot.restart_at.is_some_and(|at| Instant::now() >= at) {
-                    slot.restart_at = None;
-                    slot.generation += 1;
-                    spawn_actor(slot)?;
-                } else if slot.child.is_some() && slot.started.elapsed() > Duration::from_secs(60) {
-                    slot.backoff = Duration::from_millis(500);
-                }
-                continue;
-            }
-            slot.child = None;
-            slot.restart_at = Some(Instant::now() + slot.backoff);
-            slot.backoff = (slot.backoff * 2).min(Duration::from_secs(10));
-        }
-    }
+        actors.restart_the_failed().await?;
+    };
 
     // Stop: actors first, then the learner (which checkpoints).
     let _ = control.send(Control {
@@ -267,7 +171,7 @@ async fn supervise_async(
         target: Control::ALL_ACTORS,
         ..Default::default()
     });
-    for slot in &mut actors {
+    for slot in &mut actors.slots {
         if let Some(child) = slot.child.as_mut() {
             stop_with_grace(child, ACTOR_GRACE).await;
         }
@@ -287,5 +191,161 @@ async fn supervise_async(
     } else {
         tracing::error!("the learner failed ({learner_status})");
         Ok(ExitCode::FAILURE)
+    }
+}
+
+/// The learner and actor binaries, beside this one.
+fn binaries() -> anyhow::Result<(std::path::PathBuf, std::path::PathBuf)> {
+    let bin_dir = std::env::current_exe()?
+        .parent()
+        .context("binary folder")?
+        .to_path_buf();
+    let (learner_bin, actor_bin) = (bin_dir.join("himaq-learner"), bin_dir.join("himaq-actor"));
+    for bin in [&learner_bin, &actor_bin] {
+        anyhow::ensure!(
+            bin.is_file(),
+            "{} is missing: build the workspace (cargo build --release --workspace --bins)",
+            bin.display()
+        );
+    }
+    Ok((learner_bin, actor_bin))
+}
+
+/// The run's actor processes, one slot per actor id.
+struct ActorPool<'a> {
+    launch: ActorLaunch<'a>,
+    timeout: Duration,
+    startup_grace: Duration,
+    slots: Vec<ActorSlot>,
+}
+
+/// What starting an actor process takes.
+struct ActorLaunch<'a> {
+    cfg: &'a TrainConfig,
+    binary: std::path::PathBuf,
+    run_dir: &'a Path,
+    run_id: &'a str,
+    cores: usize,
+}
+
+impl ActorLaunch<'_> {
+    fn spawn(&self, slot: &mut ActorSlot) -> anyhow::Result<()> {
+        let core = self
+            .cfg
+            .runtime
+            .pin_cores
+            .then_some(slot.id as usize % self.cores);
+        let child = child_command(&self.binary, core)
+            .arg("--run-dir")
+            .arg(self.run_dir)
+            .args([
+                "--run-id",
+                self.run_id,
+                "--actor-id",
+                &slot.id.to_string(),
+                "--generation",
+                &slot.generation.to_string(),
+            ])
+            .spawn()
+            .with_context(|| format!("starting actor {}", slot.id))?;
+        tracing::info!(
+            actor = slot.id,
+            generation = slot.generation,
+            pid = child.id().unwrap_or(0),
+            "actor started"
+        );
+        slot.child = Some(child);
+        slot.started = Instant::now();
+        slot.last_heartbeat = Instant::now();
+        Ok(())
+    }
+}
+
+impl ActorPool<'_> {
+    /// One actor per id, all of `generation`.
+    fn start(&mut self, generation: u64) -> anyhow::Result<()> {
+        for id in 0..self.launch.cfg.runtime.actors as u32 {
+            let mut slot = ActorSlot {
+                id,
+                child: None,
+                generation,
+                restart_at: None,
+                backoff: Duration::from_millis(500),
+                last_heartbeat: Instant::now(),
+                started: Instant::now(),
+                finished: false,
+            };
+            self.launch.spawn(&mut slot)?;
+            self.slots.push(slot);
+        }
+        Ok(())
+    }
+
+    /// Heartbeats from the actors' current processes (a dead predecessor's
+    /// late ones do not count).
+    fn take_heartbeats(&mut self, health: &transport::HeartbeatReceiver) -> anyhow::Result<()> {
+        while let Some(beat) = health.try_recv()? {
+            if let Some(slot) = self.slots.iter_mut().find(|s| s.id == beat.actor_id) {
+                if slot
+                    .child
+                    .as_ref()
+                    .is_some_and(|c| c.id() == Some(beat.pid))
+                {
+                    slot.last_heartbeat = Instant::now();
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// A crashed actor, or one silent past the heartbeat timeout (killed), is
+    /// restarted as the slot's next generation after a backoff that doubles up
+    /// to 10 s and resets after a minute of running; a clean exit is an actor
+    /// told to stop (`himaq control RUN stop`) and is not restarted.
+    async fn restart_the_failed(&mut self) -> anyhow::Result<()> {
+        for slot in &mut self.slots {
+            let exited = match slot.child.as_mut() {
+                Some(child) => child.try_wait()?,
+                None => None,
+            };
+            if exited.is_some_and(|status| status.success()) {
+                tracing::info!(actor = slot.id, "actor stopped");
+                slot.child = None;
+                slot.finished = true;
+                continue;
+            }
+            let silent = slot.child.is_some()
+                && slot.last_heartbeat.elapsed() > self.timeout
+                && slot.started.elapsed() > self.startup_grace;
+            if let Some(status) = exited {
+                tracing::warn!(
+                    actor = slot.id,
+                    "actor exited ({status}); restarting in {:?}",
+                    slot.backoff
+                );
+            } else if silent {
+                tracing::warn!(
+                    actor = slot.id,
+                    "no heartbeat for {:?}: killing and restarting",
+                    slot.last_heartbeat.elapsed()
+                );
+                if let Some(mut child) = slot.child.take() {
+                    let _ = child.kill().await;
+                }
+            } else {
+                if slot.restart_at.is_some_and(|at| Instant::now() >= at) {
+                    slot.restart_at = None;
+                    slot.generation += 1;
+                    self.launch.spawn(slot)?;
+                } else if slot.child.is_some() && slot.started.elapsed() > Duration::from_secs(60) {
+                    slot.backoff = Duration::from_millis(500);
+                }
+                continue;
+            }
+            slot.child = None;
+            slot.restart_at = Some(Instant::now() + slot.backoff);
+            slot.backoff = (slot.backoff * 2).min(Duration::from_secs(10));
+        }
+        Ok(())
     }
 }
