@@ -9,6 +9,7 @@ use himaq_common::{reference, Task};
 use rand::{Rng, SeedableRng};
 
 use crate::env::{AdroitEnv, EnvError, FRAME_SKIP};
+use crate::macro_actor::MacroActor;
 
 /// Env steps per second for one task, three ways.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -108,6 +109,34 @@ fn env_loop(env: &mut AdroitEnv, actions: &[Vec<f64>], steps: usize) -> Result<f
         env.step(&actions[i])?;
     }
     Ok(steps as f64 / start.elapsed().as_secs_f64())
+}
+
+/// Env steps per second of an actor's own loop under macro actions: uniformly
+/// random codes (the warm-up's), each decoded by `codebook` from the current
+/// state into H actions and executed, episodes reset at their end; the best of
+/// `repeats`. Decoded human-like movements touch the door, the hammer or the
+/// ball far more than random actions do, and contacts are what physics costs,
+/// so this is the rate that bounds training, not `env_steps_per_s`.
+pub fn macro_action_rate(
+    task: Task,
+    assets: &Path,
+    codebook: himaq_common::codebook::MacroVqVae,
+    steps: usize,
+    repeats: usize,
+) -> Result<f64, EnvError> {
+    let env = AdroitEnv::new(task, assets)?;
+    let codes = codebook.shape.policy_codes();
+    let policy = himaq_common::policy::PolicyNet::new(task.obs_dim(), codes, 16, tch::Device::Cpu);
+    let mut actor = MacroActor::new(0, 0, env, codebook, policy);
+    let mut best = 0.0f64;
+    for _ in 0..repeats {
+        let (start, before) = (Instant::now(), actor.env_steps);
+        while ((actor.env_steps - before) as usize) < steps {
+            actor.step(true, false)?;
+        }
+        best = best.max((actor.env_steps - before) as f64 / start.elapsed().as_secs_f64());
+    }
+    Ok(best)
 }
 
 fn python_loop(task: Task, steps: usize, episode: usize) -> Option<f64> {

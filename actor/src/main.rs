@@ -166,7 +166,10 @@ fn run(args: &Args, cfg: &TrainConfig, stop: &Arc<AtomicBool>) -> anyhow::Result
     }
     // What this actor cost: env steps per CPU second is the physics rate under
     // the policy's own actions (contacts make it slower than random actions).
-    let (cpu_s, wall_s) = (himaq_common::cpu::process_cpu_seconds(), started.elapsed().as_secs_f64());
+    let (cpu_s, wall_s) = (
+        himaq_common::cpu::process_cpu_seconds(),
+        started.elapsed().as_secs_f64(),
+    );
     tracing::info!(
         actor = args.actor_id,
         macro_steps = actor.macro_steps,

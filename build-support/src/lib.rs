@@ -66,3 +66,35 @@ fn canonical(path: &Path, var: &str) -> PathBuf {
         )
     })
 }
+
+/// Sets `HIMAQ_GIT_REVISION` for the crate being built: the checkout's commit,
+/// with `-dirty` when tracked files differ from it, or `unknown` outside a git
+/// checkout. Run folders record it, so that archived results name the code
+/// that produced them.
+pub fn emit_git_revision() {
+    let git = |args: &[&str]| {
+        std::process::Command::new("git")
+            .args(args)
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+    };
+    let revision = match git(&["rev-parse", "--short=12", "HEAD"]) {
+        Some(commit) => {
+            let dirty = git(&["status", "--porcelain", "--untracked-files=no"])
+                .is_some_and(|s| !s.is_empty());
+            if dirty {
+                format!("{commit}-dirty")
+            } else {
+                commit
+            }
+        }
+        None => "unknown".to_string(),
+    };
+    println!("cargo:rustc-env=HIMAQ_GIT_REVISION={revision}");
+    if let Some(dir) = git(&["rev-parse", "--git-dir"]) {
+        println!("cargo:rerun-if-changed={dir}/HEAD");
+        println!("cargo:rerun-if-changed={dir}/index");
+    }
+}

@@ -3,6 +3,7 @@
 
 use std::process::ExitCode;
 
+use anyhow::Context;
 use himaq_actor::{assets, bench};
 
 use himaq_common::codebook::CodebookShape;
@@ -419,11 +420,50 @@ fn env(args: &BenchEnvArgs) -> anyhow::Result<ExitCode> {
         }
         rows.push(row);
     }
+    let macro_rate = match &args.codebooks {
+        Some(run) => Some(macro_actions(args, &assets_dir, run, &rows)?),
+        None => None,
+    };
     if args.json {
         println!(
             "{}",
-            serde_json::json!({ "benchmark": "env", "steps": args.steps, "rows": rows })
+            serde_json::json!({ "benchmark": "env", "steps": args.steps, "rows": rows, "macro_actions": macro_rate })
         );
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The actor's loop under the codebooks' macro actions, next to the env under
+/// random actions on the same task.
+fn macro_actions(
+    args: &BenchEnvArgs,
+    assets_dir: &std::path::Path,
+    run: &std::path::Path,
+    rows: &[bench::EnvBenchRow],
+) -> anyhow::Result<serde_json::Value> {
+    let (codebook, meta) =
+        himaq_common::codebook::MacroVqVae::load(&run.join("checkpoints"), tch::Device::Cpu)
+            .with_context(|| format!("{} is not a pretraining run", run.display()))?;
+    let task: Task = meta
+        .task
+        .parse()
+        .map_err(|_| anyhow::anyhow!("{}: unknown task {}", run.display(), meta.task))?;
+    tch::set_num_threads(1);
+    let rate = bench::macro_action_rate(task, assets_dir, codebook, args.steps, args.repeats)?;
+    let random = rows
+        .iter()
+        .find(|r| r.task == task)
+        .map(|r| r.env_steps_per_s);
+    if !args.json {
+        println!(
+            "{:<9} {:>10.0} env steps/s in the actor's loop under macro actions (random codes, H {}){}",
+            task.name(),
+            rate,
+            meta.horizon,
+            random.map_or(String::new(), |r| format!(", {:.2}x the env under random actions", rate / r))
+        );
+    }
+    Ok(
+        serde_json::json!({ "task": task.name(), "env_steps_per_s": rate, "horizon": meta.horizon, "vs_random_actions": random.map(|r| rate / r) }),
+    )
 }

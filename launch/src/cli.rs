@@ -402,6 +402,11 @@ pub struct BenchEnvArgs {
     /// Skip the Python gymnasium-robotics env.
     #[arg(long)]
     pub no_python: bool,
+    /// A pretraining run folder: also measure the actor's loop under its macro
+    /// actions (random codes decoded into H actions) on its task, the physics
+    /// rate that bounds training.
+    #[arg(long, value_name = "RUN")]
+    pub codebooks: Option<PathBuf>,
     /// The core to pin to.
     #[arg(long, default_value_t = 0)]
     pub core: usize,

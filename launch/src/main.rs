@@ -9,6 +9,7 @@ mod demos_cmd;
 mod doctor;
 mod eval_cmd;
 mod pretrain_cmd;
+mod provenance;
 mod report_cmd;
 mod supervisor;
 mod train_cmd;

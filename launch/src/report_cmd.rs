@@ -313,10 +313,9 @@ impl Table {
             md += "\n";
         }
         for (agent, avg) in &self.averages {
-            md += &format!(
-                "| **{agent}** | **Average** ({} tasks) | |",
-                self.tasks_of(agent)
-            );
+            let tasks = self.tasks_of(agent);
+            let noun = if tasks == 1 { "task" } else { "tasks" };
+            md += &format!("| **{agent}** | **Average** ({tasks} {noun}) | |");
             for (m, s) in avg {
                 md += &format!(" **{m:.2}** ± {s:.2} |");
             }

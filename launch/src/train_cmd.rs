@@ -61,6 +61,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     }
     cfg.run.out = Some(dir.canonicalize()?);
     std::fs::write(dir.join("config.toml"), config::to_toml(&cfg))?;
+    crate::provenance::record(&dir, "train")?;
     tracing::info!(
         "training {} on {} with {} actors into {}",
         cfg.train.algo.name(),
@@ -98,6 +99,7 @@ fn resume(args: &TrainArgs, dir: &Path) -> anyhow::Result<ExitCode> {
         std::fs::write(&file, config::to_toml(&cfg))?;
     }
     let generation = state.next_generation;
+    crate::provenance::record(dir, "resume")?;
     tracing::info!(
         "resuming {} at {done} of {} macro decisions",
         dir.display(),
@@ -146,6 +148,7 @@ fn from_offline(args: &TrainArgs, source: &Path) -> anyhow::Result<ExitCode> {
     )?;
     cfg.run.out = Some(dir.canonicalize()?);
     std::fs::write(dir.join("config.toml"), config::to_toml(&cfg))?;
+    crate::provenance::record(&dir, "from-offline")?;
     let state = checkpoint::load_state(&checkpoints)?;
     tracing::info!(
         "a new online stage from the offline checkpoint of {} ({} updates) into {}",
