@@ -188,6 +188,7 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<ExitCode> {
     }
     let table = Table::of(&groups);
     let mut md = table.markdown();
+    md += &papers_rows(&groups);
     md += &training_markdown(&groups);
     md += &per_run_markdown(&runs);
     std::fs::write(out.join("report.md"), &md)?;
@@ -376,6 +377,46 @@ impl Table {
         }
         csv
     }
+}
+
+/// The published rows (normalised DTW_s, DTW_a, WD_s, WD_a, success) of the
+/// HiMAQ paper's door table for the agents of a report: HiMAQ's own rows and,
+/// as the paper reports them, MAQ's published ones (Guo et al.).
+const PAPER_DOOR_ROWS: [(&str, [f64; 5]); 6] = [
+    ("HiMAQ+RLPD", [0.83, 0.93, 0.76, 0.79, 0.96]),
+    ("HiMAQ+IQL", [0.87, 0.96, 0.77, 0.82, 0.95]),
+    ("HiMAQ+SAC", [0.83, 0.92, 0.75, 0.80, 0.60]),
+    ("MAQ+RLPD", [0.76, 0.91, 0.71, 0.76, 0.93]),
+    ("RLPD", [-0.06, 0.28, -0.14, 0.10, 0.96]),
+    ("BC", [0.18, 0.42, 0.32, 0.41, 0.02]),
+];
+
+/// The paper's rows for the agents and tasks of this report (door only: the
+/// paper's per-task tables are known for door).
+fn papers_rows(groups: &BTreeMap<(String, String), Vec<&Evaluated>>) -> String {
+    let mut seen: Vec<&str> = Vec::new();
+    for (agent, task) in groups.keys() {
+        let base = agent.split(" (").next().unwrap_or(agent);
+        if task == "door" && !seen.contains(&base) {
+            seen.push(base);
+        }
+    }
+    let rows: Vec<String> = PAPER_DOOR_ROWS
+        .iter()
+        .filter(|(agent, _)| seen.contains(agent))
+        .map(|(agent, v)| {
+            format!(
+                "| {agent} (paper) | door | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |\n",
+                v[0], v[1], v[2], v[3], v[4]
+            )
+        })
+        .collect();
+    if rows.is_empty() {
+        return String::new();
+    }
+    let mut md = String::from("\nThe HiMAQ paper's rows for these agents (normalised scores; success at the final step; MAQ's rows as the paper quotes them from Guo et al.):\n\n| agent | task | DTW_s | DTW_a | WD_s | WD_a | success |\n| --- | --- | --- | --- | --- | --- | --- |\n");
+    md.extend(rows);
+    md
 }
 
 /// The evaluation rounds during training: the peak and the last round's success
