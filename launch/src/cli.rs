@@ -327,7 +327,7 @@ pub enum BenchCommand {
     Learner(BenchLearnerArgs),
     /// Human-likeness distances: Rust vs the Python `fastdtw` on the same inputs.
     #[command(
-        after_help = "Example:\n  himaq bench metrics --pairs 6 --demos ../shared/data/adroit"
+        after_help = "Example:\n  himaq bench metrics --pairs 6 --demos data/demos"
     )]
     Metrics(BenchMetricsArgs),
 }
