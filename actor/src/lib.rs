@@ -5,5 +5,6 @@ pub mod bench;
 pub mod env;
 pub mod macro_actor;
 pub mod mujoco;
+pub mod record;
 pub mod resimulate;
 pub mod rollout;

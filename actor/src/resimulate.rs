@@ -88,6 +88,29 @@ pub fn initial_state(
     })
 }
 
+/// The `init_state_dict` of a state: the inverse of [`initial_state`] (qpos, qvel
+/// and the task's fields, by the names hand_dapg's files use).
+pub fn init_state_dict(state: &EnvState) -> BTreeMap<String, Vec<f64>> {
+    let mut dict = BTreeMap::from([
+        ("qpos".to_string(), state.qpos.clone()),
+        ("qvel".to_string(), state.qvel.clone()),
+    ]);
+    let fields: Vec<(&str, Vec<f64>)> = match &state.fields {
+        TaskFields::Door { door_body_pos } => vec![("door_body_pos", door_body_pos.to_vec())],
+        TaskFields::Hammer { board_pos } => vec![("board_pos", board_pos.to_vec())],
+        TaskFields::Pen { desired_orien } => vec![("desired_orien", desired_orien.to_vec())],
+        TaskFields::Relocate {
+            obj_pos,
+            target_pos,
+        } => vec![
+            ("obj_pos", obj_pos.to_vec()),
+            ("target_pos", target_pos.to_vec()),
+        ],
+    };
+    dict.extend(fields.into_iter().map(|(k, v)| (k.to_string(), v)));
+    dict
+}
+
 /// What re-simulating one demo showed.
 #[derive(Debug, Clone, Serialize)]
 pub struct ResimulationReport {
@@ -200,6 +223,7 @@ pub fn resimulate(
         },
         rewards: Some(rewards),
         init_state: demo.init_state.clone(),
+        origin: demo.origin.clone(),
     };
     Ok((report, resimulated))
 }

@@ -1,10 +1,14 @@
 //! Parity with the Python gymnasium-robotics 1.4.2 Adroit envs (the reference for
 //! dynamics and observations) and with D4RL's reward formula: the same initial
-//! state and the same 200 random actions give the same qpos, qvel, observations,
-//! rewards and goal flags, to 1e-9.
+//! state and the same 200 actions give the same qpos, qvel, observations,
+//! rewards, goal flags and terminals (D4RL's: the reference port never ends
+//! pen's episode), to 1e-9. The actions are random ones, and
+//! DAPG's expert policy acting, so that each task's goal is reached and compared
+//! too (door opened, nail driven, pen aligned, object at the target).
 
 use himaq_actor::assets;
-use himaq_actor::env::{AdroitEnv, TaskFields};
+use himaq_actor::env::{AdroitEnv, EpisodeEnd, TaskFields};
+use himaq_common::expert_policy::{self, ExpertPolicy};
 use himaq_common::reference;
 use himaq_common::Task;
 use rand::{Rng, SeedableRng};
@@ -50,19 +54,50 @@ fn close(what: &str, step: usize, ours: &[f64], theirs: &Value) -> f64 {
     worst
 }
 
-fn parity(task: Task, seed: u64) {
+/// Which actions an episode takes.
+enum Actions {
+    Random,
+    Expert,
+}
+
+fn parity(task: Task, seed: u64) -> (usize, usize) {
+    parity_with(task, seed, Actions::Random)
+}
+
+/// The expert's mean actions from the state `seed` resets to, rolled out in our env.
+fn expert_actions(task: Task, seed: u64) -> Vec<Vec<f64>> {
+    let policy = ExpertPolicy::load(&expert_policy::locate(task, None).unwrap(), task).unwrap();
     let mut env = AdroitEnv::new(task, &assets::locate(None).unwrap()).unwrap();
     env.reset(Some(seed));
-    let state = env.get_state();
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    // Past [-1, 1] on purpose: clipping is part of what is compared.
-    let actions: Vec<Vec<f64>> = (0..STEPS)
+    (0..STEPS)
         .map(|_| {
-            (0..task.act_dim())
-                .map(|_| rng.gen_range(-1.2..1.2))
-                .collect()
+            let action = policy.mean_action(env.observation());
+            env.step(&action).unwrap();
+            action
         })
-        .collect();
+        .collect()
+}
+
+/// Returns (steps with the goal achieved, steps flagged terminal) in our env.
+fn parity_with(task: Task, seed: u64, source: Actions) -> (usize, usize) {
+    let mut env = AdroitEnv::new(task, &assets::locate(None).unwrap()).unwrap();
+    let actions: Vec<Vec<f64>> = match source {
+        Actions::Expert => expert_actions(task, seed),
+        Actions::Random => {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            // Past [-1, 1] on purpose: clipping is part of what is compared.
+            (0..STEPS)
+                .map(|_| {
+                    (0..task.act_dim())
+                        .map(|_| rng.gen_range(-1.2..1.2))
+                        .collect()
+                })
+                .collect()
+        }
+    };
+    env.reset(Some(seed));
+    let state = env.get_state();
+    let (mut goals, mut terminals) = (0, 0);
     let request = json!({
         "task": task.name(), "qpos": state.qpos, "qvel": state.qvel,
         "fields": fields_json(&state.fields), "actions": actions,
@@ -95,8 +130,18 @@ fn parity(task: Task, seed: u64) {
             "{task} goal at step {}",
             t + 1
         );
+        let terminal = step.end == Some(EpisodeEnd::Terminated);
+        assert_eq!(
+            terminal,
+            reference["terminated_d4rl"][t].as_bool().unwrap(),
+            "{task} terminal at step {}",
+            t + 1
+        );
+        goals += usize::from(step.goal_achieved);
+        terminals += usize::from(terminal);
     }
-    eprintln!("{task}: {STEPS} steps, largest relative gap: qpos/qvel {worst_state:.3e}, observations {worst_obs:.3e}");
+    eprintln!("{task}: {STEPS} steps, largest relative gap: qpos/qvel {worst_state:.3e}, observations {worst_obs:.3e}; goal on {goals} steps, terminal on {terminals}");
+    (goals, terminals)
 }
 
 #[test]
@@ -109,12 +154,34 @@ fn hammer_matches_the_reference() {
     parity(Task::Hammer, 12);
 }
 
+/// Random actions drop the pen: D4RL's true terminal is compared where it happens.
 #[test]
-fn pen_matches_the_reference() {
-    parity(Task::Pen, 13);
+fn pen_matches_the_reference_and_terminates_when_dropped() {
+    let (_, terminals) = parity(Task::Pen, 13);
+    assert!(
+        terminals > 0,
+        "random actions from seed 13 never dropped the pen"
+    );
 }
 
 #[test]
 fn relocate_matches_the_reference() {
     parity(Task::Relocate, 14);
+}
+
+/// Each task's goal branch, compared where the expert reaches it.
+#[test]
+fn every_task_matches_the_reference_along_the_experts_episode() {
+    for (task, seed) in [
+        (Task::Door, 21),
+        (Task::Hammer, 22),
+        (Task::Pen, 23),
+        (Task::Relocate, 24),
+    ] {
+        let (goals, _) = parity_with(task, seed, Actions::Expert);
+        assert!(
+            goals > task.success_min_goal_steps(),
+            "{task}: the expert reached the goal on {goals} steps"
+        );
+    }
 }

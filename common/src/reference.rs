@@ -36,10 +36,32 @@ pub fn torch_python() -> PathBuf {
         })
 }
 
+/// [`torch_python`] when it can import torch; else None, said on stderr (for
+/// parity tests that skip, saying why, where the optional venv is absent).
+pub fn torch_python_if_installed() -> Option<PathBuf> {
+    let python = torch_python();
+    let works = std::process::Command::new(&python)
+        .args(["-c", "import torch"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !works {
+        eprintln!(
+            "skipping: no PyTorch reference at {} (scripts/setup.sh --with-torch-reference installs it)",
+            python.display()
+        );
+    }
+    works.then_some(python)
+}
+
 /// Runs a reference script with `input` on stdin; returns its stdout as JSON.
 pub fn run_script(name: &str, input: &str) -> Result<serde_json::Value, String> {
+    run_script_in(&reference_python(), name, input)
+}
+
+/// [`run_script`] in another interpreter (e.g. [`torch_python`]).
+pub fn run_script_in(python: &Path, name: &str, input: &str) -> Result<serde_json::Value, String> {
     use std::io::Write;
-    let mut child = std::process::Command::new(reference_python())
+    let mut child = std::process::Command::new(python)
         .arg(reference_script(name))
         .stdin(std::process::Stdio::piped())
         .stdout(std::process::Stdio::piped())
@@ -48,7 +70,7 @@ pub fn run_script(name: &str, input: &str) -> Result<serde_json::Value, String> 
         .map_err(|e| {
             format!(
                 "cannot start {}: {e} (scripts/setup.sh installs it)",
-                reference_python().display()
+                python.display()
             )
         })?;
     child

@@ -326,9 +326,7 @@ pub enum BenchCommand {
     #[command(after_help = "Example:\n  himaq bench learner --threads 1 --seconds 5")]
     Learner(BenchLearnerArgs),
     /// Human-likeness distances: Rust vs the Python `fastdtw` on the same inputs.
-    #[command(
-        after_help = "Example:\n  himaq bench metrics --pairs 6 --demos data/demos"
-    )]
+    #[command(after_help = "Example:\n  himaq bench metrics --pairs 6 --demos data/demos")]
     Metrics(BenchMetricsArgs),
 }
 
@@ -427,6 +425,41 @@ pub enum DemosCommand {
         after_help = "Example:\n  himaq demos replay --task door --demos ~/data/ --write door-resimulated.pickle\n\nPrints one line per demo, then `K/N succeed (D4RL rule), M/N (final step)`."
     )]
     Replay(ReplayArgs),
+    /// Record demonstrations by rolling out an expert policy (DAPG's) in the env.
+    #[command(
+        after_help = "Example:\n  himaq demos record --task hammer --episodes 25 --seed 1\n\nWrites the hand_dapg layout with `source = \"policy rollout\"`; by default into the user's demo folder, where every command finds it. Prints one line per episode, then `K/N succeed (D4RL rule), M/N (final step)`."
+    )]
+    Record(RecordArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct RecordArgs {
+    #[arg(long, value_parser = parse_task)]
+    pub task: Task,
+    /// The policy pickle (else HIMAQ_POLICIES/<task>-v0.pickle, else the shipped data/policies/).
+    #[arg(long)]
+    pub policy: Option<PathBuf>,
+    /// Episodes to roll out (the door human set has 25).
+    #[arg(long, default_value_t = 25)]
+    pub episodes: usize,
+    /// Episode i resets with seed S + i.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Standard deviation of Gaussian noise added to every action entry (0: the mean action).
+    #[arg(long, default_value_t = 0.0)]
+    pub noise: f64,
+    /// Where to write (default: <user demo folder>/<task>-v0_demos.pickle).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Replace an existing file at the destination.
+    #[arg(long)]
+    pub force: bool,
+    /// The Adroit models folder (else HIMAQ_ASSETS, else the set-up cache).
+    #[arg(long)]
+    pub assets: Option<PathBuf>,
+    /// Print one JSON object instead of lines.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]

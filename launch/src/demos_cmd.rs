@@ -1,4 +1,4 @@
-//! `himaq demos inspect` and `himaq demos replay`.
+//! `himaq demos inspect`, `himaq demos replay` and `himaq demos record`.
 
 use std::process::ExitCode;
 
@@ -7,12 +7,13 @@ use himaq_actor::{assets, env::AdroitEnv, resimulate};
 use himaq_common::demos::{self, Demonstration};
 use serde_json::json;
 
-use crate::cli::{DemosArgs, DemosCommand, ReplayArgs};
+use crate::cli::{DemosArgs, DemosCommand, RecordArgs, ReplayArgs};
 
 pub fn run(command: &DemosCommand) -> anyhow::Result<ExitCode> {
     match command {
         DemosCommand::Inspect(args) => inspect(args),
         DemosCommand::Replay(args) => replay_all(args),
+        DemosCommand::Record(args) => record(args),
     }
 }
 
@@ -58,6 +59,11 @@ fn inspect(args: &DemosArgs) -> anyhow::Result<ExitCode> {
         *lengths.iter().min().unwrap(),
         *lengths.iter().max().unwrap(),
     );
+    let origin = match demos::DemoOrigin::of_set(&demos) {
+        Ok(demos::DemoOrigin::ExpertPolicy { policy }) => format!("expert (DAPG policy): {policy}"),
+        Ok(demos::DemoOrigin::Human) => "human".to_string(),
+        Err(mixed) => mixed,
+    };
     if args.json {
         let report = json!({
             "task": args.task.name(), "path": source.path, "format": source.format.to_string(),
@@ -68,6 +74,7 @@ fn inspect(args: &DemosArgs) -> anyhow::Result<ExitCode> {
             "actions": { "min": act.0, "max": act.1, "fraction_outside_unit": act.2 },
             "rewards": if demos[0].rewards.is_some() { json!({ "min": rew.0, "max": rew.1 }) } else { json!(null) },
             "init_state_fields": init_keys,
+            "origin": origin,
         });
         println!("{report}");
     } else {
@@ -77,6 +84,7 @@ fn inspect(args: &DemosArgs) -> anyhow::Result<ExitCode> {
             source.format,
             args.task
         );
+        println!("demonstrations: {origin}");
         println!(
             "{} episodes, {total} steps; length {min_len}..{max_len} (mean {:.1})",
             demos.len(),
@@ -176,4 +184,95 @@ fn replay_all(args: &ReplayArgs) -> anyhow::Result<ExitCode> {
         println!("{d4rl}/{n} succeed (D4RL rule), {last}/{n} (final step)");
     }
     Ok(ExitCode::SUCCESS)
+}
+
+fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
+    use himaq_actor::record::{self, RecordOptions};
+    use himaq_common::expert_policy::{self, ExpertPolicy};
+    anyhow::ensure!(args.episodes > 0, "--episodes must be at least 1");
+    anyhow::ensure!(
+        args.noise.is_finite() && args.noise >= 0.0,
+        "--noise must be a finite standard deviation >= 0, got {}",
+        args.noise
+    );
+    let task = args.task;
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| demos::default_dir().join(format!("{task}-v0_demos.pickle")));
+    anyhow::ensure!(
+        args.force || !out.exists(),
+        "{} exists (it may hold human demonstrations); pass --force to replace it, or --out elsewhere",
+        out.display()
+    );
+    let policy_path = expert_policy::locate(task, args.policy.as_deref())?;
+    let policy = ExpertPolicy::load(&policy_path, task)?;
+    let bytes = std::fs::read(&policy_path)?;
+    let label = format!(
+        "DAPG expert policy {} (sha256 {})",
+        policy_path
+            .file_name()
+            .unwrap_or_default()
+            .to_string_lossy(),
+        sha256_hex(&bytes)
+    );
+    let assets_dir = assets::locate(args.assets.as_deref())?;
+    let mut env = AdroitEnv::new(task, &assets_dir)?;
+    let options = RecordOptions {
+        episodes: args.episodes,
+        seed: args.seed,
+        noise_std: args.noise,
+    };
+    let (recorded, reports) = record::record(&mut env, &policy, &label, &options)?;
+    anyhow::ensure!(
+        !recorded.is_empty(),
+        "every episode went unstable; nothing written"
+    );
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    demos::write_hand_dapg(&out, &recorded)
+        .with_context(|| format!("writing {}", out.display()))?;
+    let n = reports.len();
+    let d4rl = reports.iter().filter(|r| r.success_d4rl).count();
+    let last = reports.iter().filter(|r| r.success_final).count();
+    if args.json {
+        let report = json!({
+            "task": task.name(), "policy": policy_path, "policy_label": label,
+            "noise_std": args.noise, "first_seed": args.seed, "episodes": reports,
+            "total": n, "kept": recorded.len(), "succeed_d4rl": d4rl, "succeed_final": last,
+            "written": out,
+        });
+        println!("{report}");
+    } else {
+        for r in &reports {
+            println!(
+                "episode {:>3} (seed {}): {} steps, return {:9.2}, goal on {:3} steps, success d4rl {:3}, final {:3}{}{}",
+                r.episode,
+                r.reset_seed,
+                r.length,
+                r.return_,
+                r.goal_steps,
+                yes_no(Some(r.success_d4rl)),
+                yes_no(Some(r.success_final)),
+                if r.terminated { "; terminated" } else { "" },
+                r.unstable.as_ref().map_or(String::new(), |why| format!("; dropped: {why}")),
+            );
+        }
+        println!(
+            "wrote {} expert (DAPG policy) demonstrations to {}",
+            recorded.len(),
+            out.display()
+        );
+        println!("{d4rl}/{n} succeed (D4RL rule), {last}/{n} (final step)");
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    sha2::Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
 }

@@ -75,6 +75,8 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     let (policy_path, which) = checkpoint(run_dir, args.checkpoint)?;
     let source = demos::locate(task, args.demos.as_deref().or(cfg.data.demos.as_deref()))?;
     let loaded = demos::load(&source, task)?;
+    let origin = demos::DemoOrigin::of_set(&loaded)
+        .map_err(|mixed| anyhow::anyhow!("{}: {mixed}", source.path.display()))?;
     let (train_eps, test_eps) = himaq_learner::pretrain::read_split(&pretrained, loaded.len())
         .with_context(|| format!("the demos in {}", source.path.display()))?;
     let as_trajectory = |d: &Demonstration| Trajectory {
@@ -193,6 +195,11 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         "dtw_mode": mode, "checkpoint": which, "policy": policy_path,
         "reference": { "random": references.random, "human": references.human, "random_episodes": args.random_episodes, "random_success_d4rl": references.random_success_d4rl },
         "test_episodes": test_eps,
+        "demonstrations": origin.label(),
+        "demonstrations_detail": match &origin {
+            demos::DemoOrigin::ExpertPolicy { policy } => serde_json::json!(policy),
+            demos::DemoOrigin::Human => serde_json::json!(null),
+        },
         "episode_seeds": {
             "final": played,
             "selection": selection_seeds,
@@ -257,6 +264,12 @@ fn markdown(r: &serde_json::Value) -> String {
         r["d4rl_score"].as_f64().unwrap_or(f64::NAN),
         r["return"].as_f64().unwrap_or(f64::NAN)
     );
+    if r["demonstrations"].as_str().is_some_and(|d| d != "human") {
+        out += &format!(
+            "The distances are to {} demonstrations recorded in this env, not human ones: they measure closeness to expert behaviour. D_human is then the train-split rollouts against the test split.\n\n",
+            r["demonstrations"].as_str().unwrap_or("")
+        );
+    }
     out += "| distance | agent (raw) | normalised | D_random | D_human |\n| --- | --- | --- | --- | --- |\n";
     for key in ["dtw_s", "dtw_a", "wd_s", "wd_a"] {
         out += &format!(

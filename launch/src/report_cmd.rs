@@ -217,13 +217,25 @@ fn load_runs(dirs: &[PathBuf]) -> anyhow::Result<Vec<Evaluated>> {
         runs.push(Evaluated {
             dir: dir.clone(),
             agent: agent_name(&cfg),
-            task: cfg.run.task.name().to_string(),
+            task: task_label(cfg.run.task.name(), &eval),
             eval,
             training: Training::read(dir),
         });
     }
     Ok(runs)
 }
+
+/// A task's name in the tables, marked where its scores are distances to
+/// expert (policy) demonstrations rather than human ones.
+fn task_label(task: &str, eval: &Value) -> String {
+    match eval["demonstrations"].as_str() {
+        Some(origin) if origin != "human" => format!("{task} ({EXPERT_MARK})"),
+        _ => task.to_string(),
+    }
+}
+
+/// How a task scored against recorded expert demonstrations is marked.
+const EXPERT_MARK: &str = "expert demos";
 
 /// One row per agent and task, then an Average row per agent.
 struct Table {
@@ -321,6 +333,9 @@ impl Table {
                 md += &format!(" **{m:.2}** ± {s:.2} |");
             }
             md += "\n";
+        }
+        if self.rows.iter().any(|r| r.task.contains(EXPERT_MARK)) {
+            md += &format!("\nTasks marked ({EXPERT_MARK}) are scored against expert (DAPG policy) demonstrations recorded in the env, not human ones: there the human-likeness scores measure closeness to expert behaviour, and an Average over them mixes the two.\n");
         }
         let robust: Vec<&Row> = self
             .rows

@@ -225,6 +225,7 @@ mod tests {
             },
             rewards: rewards.then(|| (0..len).map(|t| t as f64).collect()),
             init_state: None,
+            origin: Default::default(),
         }
     }
 
@@ -286,6 +287,7 @@ mod tests {
             },
             rewards: Some((0..len).map(|t| tag + t as f64).collect()),
             init_state: None,
+            origin: Default::default(),
         }
     }
 

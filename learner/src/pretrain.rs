@@ -441,6 +441,7 @@ mod tests {
                 actions: matrix(len, 28),
                 rewards: None,
                 init_state: None,
+                origin: Default::default(),
             })
             .collect()
     }

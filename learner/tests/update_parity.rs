@@ -35,22 +35,6 @@ const TOLERANCE: f64 = 1e-5;
 /// Gradients below this are round-off-decided for Adam's step (see above).
 const GRADIENT_FLOOR: f64 = 1e-6;
 
-/// The PyTorch reference interpreter, or None (said on stderr) when absent.
-fn torch_reference() -> Option<std::path::PathBuf> {
-    let python = himaq_common::reference::torch_python();
-    let works = std::process::Command::new(&python)
-        .args(["-c", "import torch"])
-        .output()
-        .is_ok_and(|o| o.status.success());
-    if !works {
-        eprintln!(
-            "skipping: no PyTorch reference at {} (scripts/setup.sh --with-torch-reference installs it)",
-            python.display()
-        );
-    }
-    works.then_some(python)
-}
-
 /// A batch of `n` random transitions, a tenth of them terminal.
 fn random_batch(n: i64) -> Batch {
     let opts = (Kind::Float, Device::Cpu);
@@ -181,7 +165,7 @@ fn assert_same_networks(
 }
 
 fn discrete_sac_parity(human_fraction: f64, target_update_every: u64) {
-    let Some(python) = torch_reference() else {
+    let Some(python) = himaq_common::reference::torch_python_if_installed() else {
         return;
     };
     tch::set_num_threads(1);
@@ -246,7 +230,7 @@ fn sac_update_matches_maqs_in_pytorch() {
 
 #[test]
 fn iql_update_matches_maqs_in_pytorch() {
-    let Some(python) = torch_reference() else {
+    let Some(python) = himaq_common::reference::torch_python_if_installed() else {
         return;
     };
     let cfg = TrainConfig::default();

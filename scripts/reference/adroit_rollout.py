@@ -3,8 +3,9 @@
 Reads one JSON object on stdin: {"task", "qpos", "qvel", "fields": {...}, "actions": [[...], ...]}.
 Resets the env, sets the given state (set_env_state), steps each action through
 the unwrapped env, and prints JSON with per-step qpos, qvel, obs, the env's own
-reward, the reward by D4RL's formula computed from the same MuJoCo data, and
-goal_achieved (success). Initial values are entry 0 (before any action).
+reward, the reward by D4RL's formula computed from the same MuJoCo data,
+goal_achieved (success), and the terminal by D4RL's rule (pen dropped below
+0.075 m; gymnasium-robotics 1.4.2 never terminates, D4RL's pen_v0.py does). Initial values are entry 0 (before any action).
 """
 import json
 import sys
@@ -86,7 +87,7 @@ def main():
     env.set_env_state(state)
     obs = env._get_obs()
     out = {"qpos": [env.data.qpos.tolist()], "qvel": [env.data.qvel.tolist()], "obs": [obs.tolist()],
-           "reward_env": [], "reward_d4rl": [], "goal": []}
+           "reward_env": [], "reward_d4rl": [], "goal": [], "terminated_d4rl": []}
     for action in request["actions"]:
         obs, reward, _, _, info = env.step(np.array(action, dtype=np.float64))
         out["qpos"].append(env.data.qpos.tolist())
@@ -95,6 +96,7 @@ def main():
         out["reward_env"].append(float(reward))
         out["reward_d4rl"].append(d4rl_reward(task, env))
         out["goal"].append(bool(info["success"]))
+        out["terminated_d4rl"].append(task == "pen" and bool(body(env, "Object")[2] < 0.075))
     json.dump(out, sys.stdout)
 
 

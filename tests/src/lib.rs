@@ -38,6 +38,18 @@ pub fn run(cmd: &mut Command) -> (Output, String, String) {
     (output, stdout, stderr)
 }
 
+/// A command running `code` (Python source) in the reference interpreter
+/// (`HIMAQ_REFERENCE_PYTHON`, else set-up's venv, as `himaq_common::reference`
+/// finds it), with warnings off; the caller adds arguments.
+pub fn reference_python_code(code: &str) -> Command {
+    let python = std::env::var_os("HIMAQ_REFERENCE_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("HIMAQ_DEFAULT_REFERENCE_PYTHON")));
+    let mut cmd = Command::new(python);
+    cmd.args(["-W", "ignore", "-c", code]);
+    cmd
+}
+
 /// The real door demonstrations: `HIMAQ_DEMOS` when set, else the file the
 /// repository ships (`data/demos/door-v0_demos.pickle`). A test that needs them
 /// fails, naming the path, when they are missing; it never skips.
@@ -67,11 +79,23 @@ pub fn pretrain_small_logged(
     seed: u64,
     epochs: usize,
 ) -> (String, String) {
+    pretrain_small_task("door", demos, out, levels, seed, epochs)
+}
+
+/// [`pretrain_small_logged`] on any task: (stdout, stderr).
+pub fn pretrain_small_task(
+    task: &str,
+    demos: &Path,
+    out: &Path,
+    levels: u8,
+    seed: u64,
+    epochs: usize,
+) -> (String, String) {
     let (output, stdout, stderr) = run(binary("himaq")
         .args([
             "pretrain",
             "--task",
-            "door",
+            task,
             "--levels",
             &levels.to_string(),
             "--seed",

@@ -1,11 +1,13 @@
 //! hand_dapg's `<task>-v0_demos.pickle`: a list of dicts with `observations`,
-//! `actions`, `rewards` (numpy float64 arrays) and `init_state_dict`.
+//! `actions`, `rewards` (numpy float64 arrays) and `init_state_dict`. Files
+//! HiMAQ records from a policy (`himaq demos record`) add `source`
+//! (`"policy rollout"`) and `policy` (which policy, and how it was rolled out).
 
 use std::collections::BTreeMap;
 use std::path::Path;
 
 use super::pickle::{self, NdArray, Value};
-use super::{validate, DemoLoadError, Demonstration, Matrix};
+use super::{validate, DemoLoadError, DemoOrigin, Demonstration, Matrix};
 use crate::task::Task;
 
 pub fn load_hand_dapg(path: &Path, task: Task) -> Result<Vec<Demonstration>, DemoLoadError> {
@@ -141,7 +143,31 @@ fn episode_from(
         actions: matrix("actions")?,
         rewards,
         init_state,
+        origin: origin_from(value).map_err(|(field, message)| field_error(field, message))?,
     })
+}
+
+/// `source` absent or `"human"`: a person's; `"policy rollout"`: a policy's,
+/// described by `policy`.
+pub(super) fn origin_from(value: &Value) -> Result<DemoOrigin, (&'static str, String)> {
+    let text = |field: &'static str| match value.get(field) {
+        None => Ok(None),
+        Some(Value::Str(s)) => Ok(Some(s.clone())),
+        Some(other) => Err((field, format!("is a {}, expected a string", other.kind()))),
+    };
+    match text("source")?.as_deref() {
+        None | Some("human") => Ok(DemoOrigin::Human),
+        Some(DemoOrigin::POLICY_SOURCE) => Ok(DemoOrigin::ExpertPolicy {
+            policy: text("policy")?.unwrap_or_else(|| "an unnamed policy".into()),
+        }),
+        Some(other) => Err((
+            "source",
+            format!(
+                "is `{other}`; HiMAQ knows `human` and `{}`",
+                DemoOrigin::POLICY_SOURCE
+            ),
+        )),
+    }
 }
 
 /// Writes demonstrations in the same format (readable by Python's `pickle` with
@@ -182,6 +208,10 @@ pub fn write_hand_dapg(path: &Path, demos: &[Demonstration]) -> std::io::Result<
                     .map(|(k, v)| (key(k), array(vec![v.len()], v)))
                     .collect();
                 items.push((key("init_state_dict"), Value::Dict(fields)));
+            }
+            if let DemoOrigin::ExpertPolicy { policy } = &demo.origin {
+                items.push((key("source"), key(DemoOrigin::POLICY_SOURCE)));
+                items.push((key("policy"), key(policy)));
             }
             Value::Dict(items)
         })

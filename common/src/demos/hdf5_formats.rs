@@ -12,7 +12,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use super::{validate, DemoLoadError, Demonstration, Matrix};
+use super::{validate, DemoLoadError, DemoOrigin, Demonstration, Matrix};
 use crate::task::Task;
 
 /// The init_state_dict field names each task's state holds besides qpos/qvel.
@@ -158,6 +158,7 @@ pub fn load_d4rl(path: &Path, task: Task) -> Result<Vec<Demonstration>, DemoLoad
                         .map(|(name, m)| (name.to_string(), m.row(from).to_vec()))
                         .collect::<BTreeMap<_, _>>()
                 }),
+                origin: DemoOrigin::Human,
             };
             validate(path, episode, &demo, task)?;
             Ok(demo)
@@ -218,6 +219,7 @@ pub fn load_minari(path: &Path, task: Task) -> Result<Vec<Demonstration>, DemoLo
                 actions,
                 rewards,
                 init_state,
+                origin: DemoOrigin::Human,
             };
             validate(&data, episode, &demo, task)?;
             Ok(demo)

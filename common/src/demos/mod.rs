@@ -50,6 +50,48 @@ pub struct Demonstration {
     /// The env state to reset to before replaying (hand_dapg's `init_state_dict`):
     /// qpos, qvel and the task's fields, by name.
     pub init_state: Option<BTreeMap<String, Vec<f64>>>,
+    /// Who made it: a person, or a policy rolled out in the env.
+    pub origin: DemoOrigin,
+}
+
+/// Who made a demonstration. Human-likeness scores are distances to the
+/// demonstrations they were measured against: to expert behaviour, not human
+/// behaviour, when those are policy rollouts.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub enum DemoOrigin {
+    /// Recorded from a person (the hand_dapg, D4RL and Minari human datasets).
+    #[default]
+    Human,
+    /// Rolled out by an expert policy; `policy` says which and how (a file's
+    /// `source` is then [`DemoOrigin::POLICY_SOURCE`], its `policy` this text).
+    ExpertPolicy { policy: String },
+}
+
+impl DemoOrigin {
+    /// The `source` a hand_dapg-layout file gives policy rollouts.
+    pub const POLICY_SOURCE: &'static str = "policy rollout";
+
+    /// How reports name the demonstrations of a set with this origin.
+    pub fn label(&self) -> &'static str {
+        match self {
+            DemoOrigin::Human => "human",
+            DemoOrigin::ExpertPolicy { .. } => "expert (DAPG policy)",
+        }
+    }
+
+    /// The origin of a whole set: its demos' own when they agree, else an error
+    /// naming the first that differs (scores against a mix would mean neither).
+    pub fn of_set(demos: &[Demonstration]) -> Result<DemoOrigin, String> {
+        let first = demos.first().map(|d| d.origin.clone()).unwrap_or_default();
+        match demos.iter().position(|d| d.origin.label() != first.label()) {
+            None => Ok(first),
+            Some(i) => Err(format!(
+                "demo {i} is {} but demo 0 is {}: a set mixes human and policy demonstrations",
+                demos[i].origin.label(),
+                first.label()
+            )),
+        }
+    }
 }
 
 impl Demonstration {

@@ -1,10 +1,12 @@
-//! A restricted unpickler for hand_dapg demonstration files.
+//! A restricted unpickler for hand_dapg demonstration files and DAPG's policies.
 //!
-//! It reads exactly the subset of the pickle format (protocols 2-5) that such files
-//! use — lists, dicts, tuples, strings, numbers and numpy arrays pickled through
-//! `numpy.core.multiarray._reconstruct` + `__setstate__` — and refuses everything
-//! else. It never executes code: the only globals it accepts are the three numpy
-//! names, and it interprets them itself.
+//! [`parse`] reads exactly the subset of the pickle format (protocols 2-5) that
+//! demonstration files use — lists, dicts, tuples, strings, numbers and numpy
+//! arrays pickled through `numpy.core.multiarray._reconstruct` + `__setstate__` —
+//! and refuses everything else. [`parse_torch_module`] also reads the pre-1.6
+//! PyTorch modules DAPG's policies are (the few mjrl and torch globals they name,
+//! listed in its `torch` submodule). Neither ever executes code: each accepts a fixed list of
+//! globals and interprets them itself; any other global is refused by name.
 
 use std::collections::HashMap;
 
@@ -21,10 +23,19 @@ pub enum Value {
     Tuple(Vec<Value>),
     /// Keys in file order.
     Dict(Vec<(Value, Value)>),
+    /// A numpy array or a torch tensor.
     Array(NdArray),
+    /// An instance of one of the allowed classes: its `module.Class` path and the
+    /// state its `__dict__` was given (a dict).
+    Object {
+        class: String,
+        state: Box<Value>,
+    },
+    /// A library function the file names (e.g. `torch.tanh`); never called.
+    Function(String),
 }
 
-/// A numeric numpy array, converted to f64 in C order.
+/// A numeric numpy array or torch tensor, converted to f64 in C order.
 #[derive(Debug, Clone, PartialEq)]
 pub struct NdArray {
     pub shape: Vec<usize>,
@@ -55,6 +66,8 @@ impl Value {
             Value::Tuple(_) => "tuple",
             Value::Dict(_) => "dict",
             Value::Array(_) => "numpy array",
+            Value::Object { .. } => "object",
+            Value::Function(_) => "function",
         }
     }
 }
@@ -79,6 +92,15 @@ enum Object {
     /// An array made by `_reconstruct`, waiting for BUILD to give it data.
     EmptyArray,
     Array(NdArray),
+    /// NEWOBJ of an allowed class; BUILD gives it its state (an arena id).
+    Instance {
+        class: &'static str,
+        state: Option<usize>,
+    },
+    /// A torch storage read from its legacy byte stream.
+    Storage(Vec<f64>),
+    /// A persistent id inside a legacy storage stream: the storage it stands for.
+    StorageRef(torch::StorageRef),
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -90,6 +112,19 @@ enum Global {
     FromBuffer,
     /// Protocol 2 from Python 3 writes bytes as `_codecs.encode(text, "latin1")`.
     CodecsEncode,
+    /// The torch and mjrl names of [`parse_torch_module`].
+    Torch(torch::TorchGlobal),
+}
+
+/// Which globals a parse accepts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Allow {
+    /// Demonstration files: numpy arrays only.
+    Numpy,
+    /// DAPG's policies: numpy plus the torch and mjrl names they use.
+    TorchModule,
+    /// The pickle inside a legacy torch storage stream: storage types only.
+    TorchStorage,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -106,6 +141,7 @@ enum Slot {
 
 struct Machine<'a> {
     bytes: &'a [u8],
+    allow: Allow,
     pos: usize,
     op_start: usize,
     arena: Vec<Object>,
@@ -113,21 +149,34 @@ struct Machine<'a> {
     memo: HashMap<u32, usize>,
 }
 
-/// Decodes a whole pickle.
+/// Decodes a whole demonstration pickle (numpy arrays are its only globals).
 pub fn parse(bytes: &[u8]) -> Result<Value, PickleError> {
-    let mut m = Machine {
-        bytes,
-        pos: 0,
-        op_start: 0,
-        arena: Vec::new(),
-        stack: Vec::new(),
-        memo: HashMap::new(),
-    };
+    let mut m = Machine::new(bytes, Allow::Numpy);
+    let root = m.run()?;
+    m.finish(root, 0)
+}
+
+/// Decodes a pickled pre-1.6 PyTorch module of the kind DAPG's policies are:
+/// classes become [`Value::Object`]s, tensors [`Value::Array`]s.
+pub fn parse_torch_module(bytes: &[u8]) -> Result<Value, PickleError> {
+    let mut m = Machine::new(bytes, Allow::TorchModule);
     let root = m.run()?;
     m.finish(root, 0)
 }
 
 impl<'a> Machine<'a> {
+    fn new(bytes: &'a [u8], allow: Allow) -> Self {
+        Machine {
+            bytes,
+            allow,
+            pos: 0,
+            op_start: 0,
+            arena: Vec::new(),
+            stack: Vec::new(),
+            memo: HashMap::new(),
+        }
+    }
+
     fn error(&self, message: impl Into<String>) -> PickleError {
         PickleError {
             offset: self.op_start,
@@ -377,6 +426,16 @@ impl<'a> Machine<'a> {
                     let target = self.top()?;
                     self.build(target, state)?;
                 }
+                0x81 => {
+                    let (args, class) = (self.pop()?, self.pop()?);
+                    let object = self.new_object(class, args)?;
+                    self.push(object)
+                }
+                b'Q' => {
+                    let pid = self.pop()?;
+                    let object = self.persistent(pid)?;
+                    self.push(object)
+                }
                 other => {
                     return Err(self.error(format!(
                         "opcode 0x{other:02x} is not part of the subset demonstration files use; refusing the file"
@@ -387,18 +446,33 @@ impl<'a> Machine<'a> {
     }
 
     fn global(&self, module: &str, name: &str) -> Result<Global, PickleError> {
-        match (module, name) {
+        let numpy = match (module, name) {
             ("numpy.core.multiarray" | "numpy._core.multiarray", "_reconstruct") => {
-                Ok(Global::Reconstruct)
+                Some(Global::Reconstruct)
             }
-            ("numpy", "ndarray") => Ok(Global::NdarrayType),
-            ("numpy", "dtype") => Ok(Global::DtypeType),
-            ("numpy.core.numeric" | "numpy._core.numeric", "_frombuffer") => Ok(Global::FromBuffer),
-            ("_codecs", "encode") => Ok(Global::CodecsEncode),
-            _ => Err(self.error(format!(
-                "refusing global `{module}.{name}`: only numpy arrays are allowed"
-            ))),
-        }
+            ("numpy", "ndarray") => Some(Global::NdarrayType),
+            ("numpy", "dtype") => Some(Global::DtypeType),
+            ("numpy.core.numeric" | "numpy._core.numeric", "_frombuffer") => {
+                Some(Global::FromBuffer)
+            }
+            ("_codecs", "encode") => Some(Global::CodecsEncode),
+            _ => None,
+        };
+        let found = match self.allow {
+            Allow::Numpy => numpy,
+            Allow::TorchModule => numpy.or_else(|| torch::module_global(module, name)),
+            Allow::TorchStorage => torch::storage_global(module, name),
+        };
+        found.ok_or_else(|| {
+            let allowed = match self.allow {
+                Allow::Numpy => "only numpy arrays are allowed",
+                Allow::TorchModule => {
+                    "only numpy arrays and the torch/mjrl names of DAPG's policies are allowed"
+                }
+                Allow::TorchStorage => "only torch storage types are allowed in a storage",
+            };
+            self.error(format!("refusing global `{module}.{name}`: {allowed}"))
+        })
     }
 
     fn plain_str(&self, id: usize) -> Result<String, PickleError> {
@@ -500,11 +574,12 @@ impl<'a> Machine<'a> {
                     big_endian: false,
                 }))
             }
-            _ => Err(self.error("REDUCE on an object that is not an allowed numpy callable")),
+            Object::Global(Global::Torch(global)) => self.reduce_torch(global, args),
+            _ => Err(self.error("REDUCE on an object that is not an allowed callable")),
         }
     }
 
-    fn build(&mut self, target: usize, state: usize) -> Result<(), PickleError> {
+    fn build_numpy(&mut self, target: usize, state: usize) -> Result<(), PickleError> {
         let fields = self.tuple(state)?.to_vec();
         match self.arena[target] {
             Object::Dtype(_) => {
@@ -524,6 +599,25 @@ impl<'a> Machine<'a> {
                 Ok(())
             }
             _ => Err(self.error("BUILD on an object that is not a numpy array or dtype")),
+        }
+    }
+
+    fn build(&mut self, target: usize, state: usize) -> Result<(), PickleError> {
+        match self.arena[target] {
+            Object::Instance { state: None, .. } => {
+                if !matches!(self.arena[state], Object::Dict(_)) {
+                    return Err(self.error("an object's state is not a dict"));
+                }
+                let Object::Instance { state: slot, .. } = &mut self.arena[target] else {
+                    unreachable!()
+                };
+                *slot = Some(state);
+                Ok(())
+            }
+            Object::Instance { state: Some(_), .. } => {
+                Err(self.error("BUILD on an object that already has its state"))
+            }
+            _ => self.build_numpy(target, state),
         }
     }
 
@@ -605,8 +699,18 @@ impl<'a> Machine<'a> {
             ),
             Object::Array(array) => Value::Array(array.clone()),
             Object::EmptyArray => return Err(self.error("a numpy array was never given its data")),
+            Object::Instance { class, state } => Value::Object {
+                class: class.to_string(),
+                state: Box::new(match state {
+                    Some(state) => self.finish(*state, depth + 1)?,
+                    None => Value::Dict(Vec::new()),
+                }),
+            },
             Object::Global(_) | Object::Dtype(_) => {
                 return Err(self.error("a bare numpy type is not data"))
+            }
+            Object::Storage(_) | Object::StorageRef(_) => {
+                return Err(self.error("a bare torch storage is not data"))
             }
         })
     }
@@ -643,6 +747,10 @@ fn transpose(data: &[f64], rows: usize, cols: usize) -> Vec<f64> {
 
 /// Writes values in the same subset (protocol 3, numpy arrays as float64), so
 /// files HiMAQ writes read back here and in Python alike.
+///
+/// # Panics
+/// On a [`Value::Object`] or [`Value::Function`]: those are read from policy
+/// files only, and writing them would need the classes they name.
 pub fn write(value: &Value, out: &mut Vec<u8>) {
     out.extend([0x80, 3]);
     write_value(value, out);
@@ -692,6 +800,8 @@ fn write_value(value: &Value, out: &mut Vec<u8>) {
             }
             out.push(b'u');
         }
+        Value::Object { class, .. } => panic!("pickle::write cannot write a `{class}` object"),
+        Value::Function(name) => panic!("pickle::write cannot write the function `{name}`"),
         Value::Array(array) => {
             // _reconstruct(ndarray, (0,), b'b'), then __setstate__(state)
             out.extend(b"cnumpy.core.multiarray\n_reconstruct\ncnumpy\nndarray\n");
@@ -725,3 +835,5 @@ fn write_value(value: &Value, out: &mut Vec<u8>) {
 
 #[cfg(test)]
 mod tests;
+
+mod torch;

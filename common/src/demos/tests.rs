@@ -19,7 +19,39 @@ fn demo(t: usize, obs: usize, act: usize) -> Demonstration {
             ("qpos".to_string(), vec![0.0; 30]),
             ("door_body_pos".to_string(), vec![-0.25, 0.3, 0.3]),
         ])),
+        origin: DemoOrigin::Human,
     }
+}
+
+#[test]
+fn policy_rollouts_keep_their_origin_and_unknown_sources_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("door-v0_demos.pickle");
+    let origin = DemoOrigin::ExpertPolicy {
+        policy: "DAPG door-v0.pickle, mean action".into(),
+    };
+    let mut rollout = demo(4, 39, 28);
+    rollout.origin = origin.clone();
+    write_hand_dapg(&path, &[rollout.clone(), rollout]).unwrap();
+    let loaded = load_hand_dapg(&path, Task::Door).unwrap();
+    assert_eq!(loaded[0].origin, origin);
+    assert_eq!(
+        DemoOrigin::of_set(&loaded).unwrap().label(),
+        "expert (DAPG policy)"
+    );
+
+    let mut mixed = loaded.clone();
+    mixed[1].origin = DemoOrigin::Human;
+    let err = DemoOrigin::of_set(&mixed).unwrap_err();
+    assert!(err.contains("demo 1 is human"), "{err}");
+
+    let episode = pickle::Value::Dict(vec![(
+        pickle::Value::Str("source".into()),
+        pickle::Value::Str("a robot".into()),
+    )]);
+    let err = super::hand_dapg::origin_from(&episode).unwrap_err();
+    assert_eq!(err.0, "source");
+    assert!(err.1.contains("`a robot`"), "{}", err.1);
 }
 
 #[test]

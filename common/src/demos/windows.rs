@@ -112,6 +112,7 @@ mod tests {
             },
             rewards: None,
             init_state: None,
+            origin: Default::default(),
         }
     }
 

@@ -1,0 +1,9 @@
+fn main() {
+    // The reference Python the integration tests hand scripts to (HIMAQ_REFERENCE_PYTHON
+    // wins), as himaq-common's build finds it.
+    let deps = himaq_build::NativeDeps::from_env();
+    println!(
+        "cargo:rustc-env=HIMAQ_DEFAULT_REFERENCE_PYTHON={}",
+        deps.venv_dir.join("bin/python").display()
+    );
+}
