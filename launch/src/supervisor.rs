@@ -1,14 +1,17 @@
 //! Starts, watches and stops the learner and actor processes, on a tokio
 //! current-thread runtime (the iceoryx2 ports stay on that one thread).
 //!
-//! Every 20 ms the supervisor checks the learner's exit (the budget is spent, or it
-//! failed), each actor's exit (a crash: restart with backoff) and each actor's
-//! heartbeats (silent past `runtime.heartbeat_timeout_ms`: killed, then
+//! Every 20 ms the supervisor checks the learner's exit (the budget is spent; it
+//! stopped on an error; or it crashed: restarted from its last checkpoint, see
+//! [`LearnerSlot`]), each actor's exit (a crash: restart with backoff) and each
+//! actor's heartbeats (silent past `runtime.heartbeat_timeout_ms`: killed, then
 //! restarted); Ctrl-C or SIGTERM stops the run. Stopping sends STOP to the
 //! actors, waits for them, then SIGTERMs the learner, which checkpoints.
 
+use std::collections::VecDeque;
+use std::os::unix::process::ExitStatusExt;
 use std::path::Path;
-use std::process::ExitCode;
+use std::process::{ExitCode, ExitStatus};
 use std::time::{Duration, Instant};
 
 use tokio::process::{Child, Command};
@@ -120,15 +123,17 @@ async fn supervise_async(
     )?;
     let health = transport::HeartbeatReceiver::new(&node, &run_id, &shape)?;
 
-    let mut learner_command = child_command(&learner_bin, None);
-    learner_command
-        .arg("--run-dir")
-        .arg(run_dir)
-        .args(["--run-id", &run_id]);
-    if resume_generation.is_some() {
-        learner_command.arg("--resume");
-    }
-    let mut learner = learner_command.spawn().context("starting the learner")?;
+    let mut learner = LearnerSlot {
+        binary: learner_bin,
+        run_dir,
+        run_id: &run_id,
+        child: None,
+        restart_at: None,
+        backoff: LEARNER_FIRST_BACKOFF,
+        restarts: VecDeque::new(),
+        per_hour: cfg.runtime.learner_restarts_per_hour,
+    };
+    learner.spawn(resume_generation.is_some())?;
     let mut actors = ActorPool {
         launch: ActorLaunch {
             cfg,
@@ -155,7 +160,7 @@ async fn supervise_async(
             _ = terminate_signal.recv() => { tracing::info!("SIGTERM: stopping the run"); break None; }
         }
         actors.take_heartbeats(&health)?;
-        if let Some(status) = learner.try_wait()? {
+        if let Some(status) = learner.poll(&node, &control)? {
             break Some(status);
         }
         if actors.slots.iter().all(|slot| slot.finished) {
@@ -176,11 +181,17 @@ async fn supervise_async(
             stop_with_grace(child, ACTOR_GRACE).await;
         }
     }
-    let learner_status = match learner_status {
-        Some(status) => status,
-        None => stop_with_grace(&mut learner, LEARNER_GRACE)
+    let learner_status = match (learner_status, learner.child.as_mut()) {
+        (Some(status), _) => status,
+        (None, Some(child)) => stop_with_grace(child, LEARNER_GRACE)
             .await
             .context("waiting for the learner")?,
+        (None, None) => {
+            tracing::warn!(
+                "stopped while the learner was down: the run resumes from its last checkpoint"
+            );
+            ExitStatus::from_raw(1 << 8)
+        }
     };
     drop((control, health));
     node.try_cleanup_dead_nodes();
@@ -191,6 +202,112 @@ async fn supervise_async(
     } else {
         tracing::error!("the learner failed ({learner_status})");
         Ok(ExitCode::FAILURE)
+    }
+}
+
+/// The first wait before a crashed learner is restarted; it doubles per restart.
+const LEARNER_FIRST_BACKOFF: Duration = Duration::from_secs(1);
+const LEARNER_MAX_BACKOFF: Duration = Duration::from_secs(30);
+/// Rust's exit code after a panic.
+const PANIC_EXIT_CODE: i32 = 101;
+
+/// The learner process. When it crashes (killed by a signal, or a panic) it is
+/// restarted from its last complete checkpoint (`--resume`; from scratch when it
+/// had written none), after a backoff that doubles from 1 s to 30 s, at most
+/// `runtime.learner_restarts_per_hour` times in any hour; past that the run
+/// stops, resumable. An error the learner exits with on purpose (it logged why:
+/// bad data, a diverged run) is not retried. Meanwhile the actors are paused
+/// (the new learner resumes them once it is subscribed). What the checkpoint
+/// holds is kept: networks, optimisers, the replay, the counters, the
+/// evaluation history. What came after it is dropped: the transitions the dead
+/// learner received since (and any in flight), its updates, its evaluation
+/// round in progress. The counters go on from the checkpoint, so the dropped
+/// decisions are made again and nothing is counted twice.
+struct LearnerSlot<'a> {
+    binary: std::path::PathBuf,
+    run_dir: &'a Path,
+    run_id: &'a str,
+    child: Option<Child>,
+    restart_at: Option<Instant>,
+    backoff: Duration,
+    /// When each restart of the last hour happened.
+    restarts: VecDeque<Instant>,
+    per_hour: u32,
+}
+
+impl LearnerSlot<'_> {
+    fn spawn(&mut self, resume: bool) -> anyhow::Result<()> {
+        let mut command = child_command(&self.binary, None);
+        command
+            .arg("--run-dir")
+            .arg(self.run_dir)
+            .args(["--run-id", self.run_id]);
+        if resume {
+            command.arg("--resume");
+        }
+        let child = command.spawn().context("starting the learner")?;
+        tracing::info!(pid = child.id().unwrap_or(0), resume, "learner started");
+        self.child = Some(child);
+        Ok(())
+    }
+
+    /// The status the run ends with, once it must end; restarts a crashed
+    /// learner when it may.
+    fn poll(
+        &mut self,
+        node: &transport::IpcNode,
+        control: &transport::ControlSender,
+    ) -> anyhow::Result<Option<ExitStatus>> {
+        if self.restart_at.is_some_and(|at| Instant::now() >= at) {
+            self.restart_at = None;
+            let resume =
+                himaq_learner::checkpoint::load_state(&self.run_dir.join("checkpoints")).is_ok();
+            self.spawn(resume)?;
+            return Ok(None);
+        }
+        let Some(status) = self
+            .child
+            .as_mut()
+            .map(Child::try_wait)
+            .transpose()?
+            .flatten()
+        else {
+            return Ok(None);
+        };
+        self.child = None;
+        let crashed = status.signal().is_some() || status.code() == Some(PANIC_EXIT_CODE);
+        if status.success() || !crashed {
+            return Ok(Some(status));
+        }
+        let hour_ago = Instant::now() - Duration::from_secs(3600);
+        self.restarts.retain(|&at| at > hour_ago);
+        if self.restarts.len() >= self.per_hour as usize {
+            tracing::error!(
+                "the learner crashed ({status}) after {} restarts within the hour (runtime.learner_restarts_per_hour = {}): stopping the run; `himaq train --resume {}` goes on from its last checkpoint",
+                self.restarts.len(),
+                self.per_hour,
+                self.run_dir.display()
+            );
+            return Ok(Some(status));
+        }
+        // Its iceoryx2 ports die with it: clean them so the actors' publishers
+        // stop counting it as a subscriber; the actors wait for the next one.
+        node.try_cleanup_dead_nodes();
+        control.send(Control {
+            command: Control::PAUSE,
+            target: Control::ALL_ACTORS,
+            ..Default::default()
+        })?;
+        self.restarts.push_back(Instant::now());
+        tracing::error!(
+            "the learner crashed ({status}): restarting it from its last checkpoint in {:?} (restart {} of at most {} an hour); the actors wait for it",
+            self.backoff,
+            self.restarts.len(),
+            self.per_hour
+        );
+        self.restart_at = Some(Instant::now() + self.backoff);
+        self.backoff = (self.backoff * 2).min(LEARNER_MAX_BACKOFF);
+        Ok(None)
     }
 }
 

@@ -1,6 +1,6 @@
 //! The actor-learner runtime with real processes, real MuJoCo and real iceoryx2:
-//! a budgeted run, `kill -9` of an actor, Ctrl-C, `kill -9` of everything, and
-//! what each leaves in shared memory. The scenarios run one after another in one
+//! a budgeted run, `kill -9` of an actor, Ctrl-C, `kill -9` of the learner
+//! (twice), `kill -9` of everything, and what each leaves in shared memory. The scenarios run one after another in one
 //! test because they look at machine-wide iceoryx2 files.
 
 use std::io::Read;
@@ -48,7 +48,13 @@ impl Drop for Launcher {
 }
 
 fn train(pretrained: &Path, out: &Path, steps: u64, log: &Path) -> Launcher {
-    let child = binary("himaq")
+    train_with(pretrained, out, steps, log, &[])
+}
+
+/// [`train`] with more `--set KEY=VALUE`s.
+fn train_with(pretrained: &Path, out: &Path, steps: u64, log: &Path, sets: &[&str]) -> Launcher {
+    let mut command = binary("himaq");
+    command
         .args([
             "train",
             "--actors",
@@ -68,7 +74,11 @@ fn train(pretrained: &Path, out: &Path, steps: u64, log: &Path) -> Launcher {
             "--set",
             "runtime.publish_weights_every=20",
         ])
-        .args(["--set", "train.hidden_dim=64", "--set", "sac.batch_size=32"])
+        .args(["--set", "train.hidden_dim=64", "--set", "sac.batch_size=32"]);
+    for set in sets {
+        command.args(["--set", set]);
+    }
+    let child = command
         .stdout(Stdio::null())
         .stderr(std::fs::File::create(log).unwrap())
         .spawn()
@@ -294,7 +304,69 @@ fn runtime_scenarios() {
         "Ctrl-C left iceoryx2 files"
     );
 
-    // 3. kill -9 of every process, then a new run starts and ends cleanly.
+    // 3. kill -9 of the learner, twice: each time it is restarted from its last
+    //    checkpoint while the actors go on; the run reaches its budget with
+    //    counters and replay as the checkpoints left them, nothing counted twice.
+    let run5 = tmp.path().join("run5");
+    let log5 = tmp.path().join("run5.log");
+    let budget = 2_400;
+    let mut child = train_with(
+        &pretrained,
+        &run5,
+        budget,
+        &log5,
+        &["train.checkpoint_every_decisions=400"],
+    );
+    for kill in 1..=2 {
+        let checkpoints = read(&log5).matches("checkpoint written").count();
+        wait_until("a checkpoint", Duration::from_secs(120), &log5, || {
+            read(&log5).matches("checkpoint written").count() > checkpoints
+        });
+        let learner = pids_of(&format!("himaq-learner --run-dir {}", run5.display()));
+        assert_eq!(learner.len(), 1, "{learner:?}");
+        // SAFETY: a pid of our own child's child.
+        unsafe { libc::kill(learner[0], libc::SIGKILL) };
+        wait_until(
+            "the learner's restart",
+            Duration::from_secs(60),
+            &log5,
+            || read(&log5).matches("resume=true").count() == kill,
+        );
+    }
+    let status = wait_exit(&mut child.0, Duration::from_secs(240));
+    let log = read(&log5);
+    assert!(status.success(), "{log}");
+    assert_eq!(
+        log.matches("the learner crashed (signal: 9").count(),
+        2,
+        "{log}"
+    );
+    // Each new learner resumed with the replay its checkpoint held: every
+    // decision made until then, once.
+    for line in log.lines().filter(|l| l.contains("resumed at")) {
+        let numbers: Vec<u64> = line
+            .split(|c: char| !c.is_ascii_digit())
+            .filter_map(|w| w.parse().ok())
+            .collect();
+        let (decisions, in_replay) = (numbers[numbers.len() - 4], numbers[numbers.len() - 1]);
+        assert_eq!(decisions, in_replay, "{line}");
+    }
+    let metrics = last_metrics(&run5).unwrap();
+    check_clean_stream(&metrics);
+    assert!(
+        metrics["macro_decisions"].as_u64().unwrap() >= budget,
+        "{metrics}"
+    );
+    let state: Value =
+        serde_json::from_str(&read(&run5.join("checkpoints/resume/state.json"))).unwrap();
+    assert!(state["counters"]["macro_decisions"].as_u64().unwrap() >= budget);
+    assert_eq!(
+        new_files(&files_before),
+        Vec::<PathBuf>::new(),
+        "the killed learners left iceoryx2 files"
+    );
+
+    // 4. kill -9 of every process, then a new run starts and ends cleanly.
     let run3 = tmp.path().join("run3");
     let log3 = tmp.path().join("run3.log");
     let mut child = train(&pretrained, &run3, 1_000_000, &log3);

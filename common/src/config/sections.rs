@@ -268,7 +268,11 @@ pub struct TrainSection {
     pub pretrained: Option<PathBuf>,
     /// Discount per macro decision.
     pub gamma: f64,
+    /// Wall-clock minutes between checkpoints (also written on stop).
     pub checkpoint_every_minutes: f64,
+    /// Macro decisions between checkpoints, whichever of the two comes first:
+    /// bounds the work a crash loses (a restarted learner goes on from the last).
+    pub checkpoint_every_decisions: u64,
     /// Macro decisions between evaluation rounds (MAQ: 10,000).
     pub eval_every_decisions: u64,
     /// Deterministic episodes per evaluation round (MAQ: 10).
@@ -341,6 +345,7 @@ impl Default for TrainSection {
             pretrained: None,
             gamma: 0.99,
             checkpoint_every_minutes: 10.0,
+            checkpoint_every_decisions: 50_000,
             eval_every_decisions: 10_000,
             eval_episodes: 10,
             select_by: Selection::Return,
@@ -366,6 +371,12 @@ impl TrainSection {
         positive(
             "train.checkpoint_every_minutes",
             self.checkpoint_every_minutes,
+        )?;
+        in_range(
+            "train.checkpoint_every_decisions",
+            self.checkpoint_every_decisions,
+            1,
+            u64::MAX,
         )?;
         in_range(
             "train.eval_every_decisions",
@@ -420,6 +431,9 @@ pub struct RuntimeSection {
     /// with the policy of the last `update()` call, at most 8 gradient steps old
     /// (`RLPD_MAQ/RLPDMAQ.py`); 8 keeps the actors' policy as fresh.
     pub publish_weights_every: u64,
+    /// A crashed learner (killed by a signal, or a panic) is restarted from its
+    /// last checkpoint at most this many times in any hour; 0: never.
+    pub learner_restarts_per_hour: u32,
 }
 
 impl Default for RuntimeSection {
@@ -430,6 +444,7 @@ impl Default for RuntimeSection {
             heartbeat_ms: 200,
             heartbeat_timeout_ms: 5_000,
             publish_weights_every: 8,
+            learner_restarts_per_hour: 3,
         }
     }
 }
@@ -449,6 +464,12 @@ impl RuntimeSection {
             self.publish_weights_every,
             1,
             1_000_000,
+        )?;
+        in_range(
+            "runtime.learner_restarts_per_hour",
+            self.learner_restarts_per_hour,
+            0,
+            60,
         )
     }
 }

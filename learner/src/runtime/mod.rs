@@ -69,6 +69,10 @@ pub struct LearnerCounters {
     pub order_violations: u64,
     /// Episodes left unfinished by an actor that crashed or restarted.
     pub dropped_episodes: u64,
+    /// Episodes this learner process first saw mid-way: an actor's episode in
+    /// progress when the learner (re)started; their transitions are learnt from.
+    #[serde(default)]
+    pub joined_episodes: u64,
     pub transitions_per_actor: std::collections::BTreeMap<u32, u64>,
     /// The newest policy version each actor acted with: shows weights arriving.
     pub policy_version_per_actor: std::collections::BTreeMap<u32, u64>,
@@ -159,6 +163,13 @@ pub fn run(
         last_connect: Instant::now(),
         cpu_at_log: himaq_common::cpu::process_cpu_seconds(),
     };
+    // Actors paused by the launcher while a crashed learner was restarted go on
+    // now that this one is subscribed.
+    stage.control.send(Control {
+        command: Control::RESUME,
+        target: Control::ALL_ACTORS,
+        ..Default::default()
+    })?;
     stage.run(stop)?;
     let OnlineStage {
         mut book,
@@ -483,6 +494,9 @@ struct Bookkeeping<'a> {
     last_log: Instant,
     checkpoint_every: Duration,
     last_checkpoint: Instant,
+    checkpoint_every_decisions: u64,
+    /// Macro decisions at the last checkpoint (or at the start).
+    decisions_at_checkpoint: u64,
 }
 
 impl<'a> Bookkeeping<'a> {
@@ -504,6 +518,8 @@ impl<'a> Bookkeeping<'a> {
             last_log: Instant::now(),
             checkpoint_every: Duration::from_secs_f64(cfg.train.checkpoint_every_minutes * 60.0),
             last_checkpoint: Instant::now(),
+            checkpoint_every_decisions: cfg.train.checkpoint_every_decisions,
+            decisions_at_checkpoint: u64::MAX,
         })
     }
 
@@ -532,6 +548,7 @@ impl<'a> Bookkeeping<'a> {
             st.counters.updates
         );
         self.last_checkpoint = Instant::now();
+        self.decisions_at_checkpoint = st.counters.macro_decisions;
         Ok(())
     }
 
@@ -542,7 +559,13 @@ impl<'a> Bookkeeping<'a> {
         online: &Replay,
         rng: &rand_chacha::ChaCha8Rng,
     ) -> Result<(), LearnerError> {
-        if self.last_checkpoint.elapsed() >= self.checkpoint_every {
+        let decisions = st.counters.macro_decisions;
+        if self.decisions_at_checkpoint == u64::MAX {
+            self.decisions_at_checkpoint = decisions; // the start (or the resumed checkpoint)
+        }
+        let work_due = decisions.saturating_sub(self.decisions_at_checkpoint)
+            >= self.checkpoint_every_decisions;
+        if work_due || self.last_checkpoint.elapsed() >= self.checkpoint_every {
             self.save(st, algo, online, rng)?;
         }
         Ok(())

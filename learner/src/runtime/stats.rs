@@ -134,7 +134,7 @@ impl Interval {
             "weights_version": c.weights_version,
             "online_replay": online.len(), "human_replay": human.len(),
             "corrupt_transitions": c.corrupt_transitions, "order_violations": c.order_violations,
-            "dropped_episodes": c.dropped_episodes, "transitions_per_actor": c.transitions_per_actor,
+            "dropped_episodes": c.dropped_episodes, "joined_episodes": c.joined_episodes, "transitions_per_actor": c.transitions_per_actor,
             "policy_version_per_actor": c.policy_version_per_actor,
         });
         if let Some(e) = &self.evaluation {

@@ -1,5 +1,7 @@
 //! Per-actor stream checks: transitions of an episode arrive in order, and an
-//! episode left open by a restarted actor is counted as dropped.
+//! episode left open by a restarted actor is counted as dropped. An actor's
+//! first transition to this learner process may come mid-episode (the learner
+//! was restarted while the actor went on): that episode is counted as joined.
 
 use std::collections::HashMap;
 
@@ -43,7 +45,15 @@ pub(super) fn check_order(
                 stream.episode_id
             );
         }
-        if t.step != 0 {
+        if t.step != 0 && stream.received == 1 {
+            counters.joined_episodes += 1;
+            tracing::info!(
+                actor = t.actor_id,
+                "joined episode {} at step {} (the learner started while it was under way)",
+                t.episode_id,
+                t.step
+            );
+        } else if t.step != 0 {
             counters.order_violations += 1;
             tracing::warn!(
                 actor = t.actor_id,
@@ -103,5 +113,9 @@ mod tests {
         check_order(&mut streams, &mut c, &t(0, 2, 2, false));
         check_order(&mut streams, &mut c, &t(1, 101, 3, false));
         assert_eq!(c.order_violations, 2);
+        // A restarted learner meets actor 2 mid-episode: joined, not a violation.
+        check_order(&mut streams, &mut c, &t(2, 7, 5, false));
+        check_order(&mut streams, &mut c, &t(2, 7, 6, true));
+        assert_eq!((c.order_violations, c.joined_episodes), (2, 1));
     }
 }
