@@ -318,10 +318,14 @@ impl Table {
         for row in &self.rows {
             md += &format!("| {} | {} | {} |", row.agent, row.task, row.seeds);
             for s in &row.stats {
-                md += &format!(
-                    " {:.2} ± {:.2} [{:.2}, {:.2}] |",
-                    s.mean, s.std, s.ci.0, s.ci.1
-                );
+                // One seed has neither a spread nor an interval to show.
+                md += &match row.seeds {
+                    1 => format!(" {:.2} (one seed) |", s.mean),
+                    _ => format!(
+                        " {:.2} ± {:.2} [{:.2}, {:.2}] |",
+                        s.mean, s.std, s.ci.0, s.ci.1
+                    ),
+                };
             }
             md += "\n";
         }
