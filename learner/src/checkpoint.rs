@@ -1,9 +1,14 @@
 //! What a resumed run needs, written as one folder that is swapped in whole:
 //! `checkpoints/resume/` holds `learner.safetensors` (every network, target
 //! network, optimizer moment and the algorithm's counters), `replay.safetensors`
-//! (online replay) and `state.json` (the loop's counters, the RNG position, the
-//! best evaluation). A new checkpoint is written to `resume.new/`, then renamed
-//! over the old one, so a crash mid-write leaves the previous one whole.
+//! (online replay), `state.json` (the loop's counters, the RNG position, the
+//! best evaluation) and, written last, `manifest.json` (each file's size and
+//! sha256). A new checkpoint is written to `resume.new/`; then the current one
+//! becomes `resume.previous/` and the new one `resume/`, so the last two are
+//! kept. Loading takes the newest folder whose files match its manifest: a
+//! truncated or corrupted checkpoint falls back to the one before, saying so; a
+//! write that fails (a full disk, a read-only folder) removes its partial folder
+//! and leaves both earlier ones as they were.
 //! `checkpoints/policy.safetensors` is the latest policy, for `himaq eval`.
 //! `checkpoints/offline/` is the same kind of folder, written once when IQL's
 //! offline stage ends, before any online data, with that moment's policy beside
@@ -23,6 +28,10 @@ use crate::replay::Replay;
 use crate::runtime::LearnerCounters;
 
 pub const RESUME_DIR: &str = "resume";
+/// The checkpoint before the newest, kept beside it.
+const PREVIOUS_SUFFIX: &str = ".previous";
+/// Each file's size and sha256, written last: its presence marks a complete folder.
+const MANIFEST: &str = "manifest.json";
 /// The offline stage's checkpoint folder, under `checkpoints/`.
 pub const OFFLINE_DIR: &str = "offline";
 
@@ -45,6 +54,13 @@ pub enum CheckpointError {
     },
     #[error("no checkpoint to resume from in {0} (the run never checkpointed)")]
     Missing(PathBuf),
+    #[error("{path} does not match its manifest: {reason}")]
+    Damaged { path: PathBuf, reason: String },
+    #[error("no loadable checkpoint in {checkpoints}: {}", .tried.iter().map(|e| e.to_string()).collect::<Vec<_>>().join("; "))]
+    NoneLoadable {
+        checkpoints: PathBuf,
+        tried: Vec<CheckpointError>,
+    },
 }
 
 /// Where the learner's RNG stands (ChaCha8: seed, stream, word position).
@@ -131,8 +147,16 @@ pub fn save_offline(
     write_folder(&checkpoints.join(OFFLINE_DIR), algo, online, state, true)
 }
 
-/// Writes one checkpoint folder whole: into `<dir>.new`, then renamed over `dir`,
-/// so that a crash mid-write leaves the previous one intact.
+/// `dir` with `suffix` added to its name (`resume` -> `resume.new`).
+fn sibling(dir: &Path, suffix: &str) -> PathBuf {
+    let mut name = dir.file_name().unwrap_or_default().to_os_string();
+    name.push(suffix);
+    dir.with_file_name(name)
+}
+
+/// Writes one checkpoint folder whole: into `<dir>.new`, then swapped in, the
+/// current one kept as `<dir>.previous`. A crash mid-write leaves the earlier
+/// ones intact; a failed write removes its partial folder.
 fn write_folder(
     dir: &Path,
     algo: &dyn Algorithm,
@@ -140,16 +164,40 @@ fn write_folder(
     state: &LoopState,
     with_policy: bool,
 ) -> Result<(), CheckpointError> {
-    let sibling = |suffix: &str| {
-        let mut name = dir.file_name().unwrap_or_default().to_os_string();
-        name.push(suffix);
-        dir.with_file_name(name)
-    };
-    let (fresh, old) = (sibling(".new"), sibling(".old"));
-    if fresh.exists() {
-        std::fs::remove_dir_all(&fresh).map_err(io(&fresh))?;
+    let fresh = sibling(dir, ".new");
+    let written = write_files(&fresh, algo, online, state, with_policy);
+    if written.is_err() {
+        // Free what the failed write took (a full disk needs it back).
+        let _ = std::fs::remove_dir_all(&fresh);
+        return written;
     }
-    std::fs::create_dir_all(&fresh).map_err(io(&fresh))?;
+    let (previous, old) = (sibling(dir, PREVIOUS_SUFFIX), sibling(dir, ".old"));
+    if dir.exists() {
+        if previous.exists() {
+            std::fs::remove_dir_all(&previous).map_err(io(&previous))?;
+        }
+        std::fs::rename(dir, &previous).map_err(io(dir))?;
+    }
+    std::fs::rename(&fresh, dir).map_err(io(&fresh))?;
+    // A folder left by the older layout's swap.
+    if old.exists() {
+        std::fs::remove_dir_all(&old).map_err(io(&old))?;
+    }
+    Ok(())
+}
+
+/// The files of one checkpoint folder, the manifest last.
+fn write_files(
+    fresh: &Path,
+    algo: &dyn Algorithm,
+    online: &Replay,
+    state: &LoopState,
+    with_policy: bool,
+) -> Result<(), CheckpointError> {
+    if fresh.exists() {
+        std::fs::remove_dir_all(fresh).map_err(io(fresh))?;
+    }
+    std::fs::create_dir_all(fresh).map_err(io(fresh))?;
     let learner = fresh.join("learner.safetensors");
     Tensor::write_safetensors(&algo.state_tensors(), &learner).map_err(tensors(&learner))?;
     let replay = fresh.join("replay.safetensors");
@@ -165,15 +213,83 @@ fn write_folder(
         let policy = fresh.join("policy.safetensors");
         algo.policy().vs.save(&policy).map_err(tensors(&policy))?;
     }
-    if dir.exists() {
-        if old.exists() {
-            std::fs::remove_dir_all(&old).map_err(io(&old))?;
+    write_manifest(fresh)
+}
+
+/// One file's entry in a manifest.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct FileDigest {
+    bytes: u64,
+    sha256: String,
+}
+
+fn digest(path: &Path) -> Result<FileDigest, CheckpointError> {
+    use sha2::Digest;
+    let data = std::fs::read(path).map_err(io(path))?;
+    let sha256 = sha2::Sha256::digest(&data)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    Ok(FileDigest {
+        bytes: data.len() as u64,
+        sha256,
+    })
+}
+
+/// Every file of `dir` but the manifest, by name.
+fn folder_files(dir: &Path) -> Result<Vec<String>, CheckpointError> {
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .map_err(io(dir))?
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|name| name != MANIFEST)
+        .collect();
+    names.sort();
+    Ok(names)
+}
+
+fn write_manifest(dir: &Path) -> Result<(), CheckpointError> {
+    let entries = folder_files(dir)?
+        .into_iter()
+        .map(|name| Ok((name.clone(), digest(&dir.join(&name))?)))
+        .collect::<Result<std::collections::BTreeMap<_, _>, CheckpointError>>()?;
+    let path = dir.join(MANIFEST);
+    let text = serde_json::to_string_pretty(&entries).map_err(|source| CheckpointError::State {
+        path: path.clone(),
+        source,
+    })?;
+    std::fs::write(&path, text).map_err(io(&path))
+}
+
+/// A folder's files against its manifest. A folder of the older layout (no
+/// manifest, but a state.json) is taken as it is.
+fn verify(dir: &Path) -> Result<(), CheckpointError> {
+    let damaged = |reason: String| CheckpointError::Damaged {
+        path: dir.to_path_buf(),
+        reason,
+    };
+    let path = dir.join(MANIFEST);
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        return match dir.join("state.json").is_file() {
+            true => Ok(()),
+            false => Err(damaged("no manifest.json: the write did not finish".into())),
+        };
+    };
+    let entries: std::collections::BTreeMap<String, FileDigest> =
+        serde_json::from_str(&text).map_err(|e| damaged(format!("manifest.json: {e}")))?;
+    for (name, expected) in &entries {
+        let found = digest(&dir.join(name)).map_err(|e| damaged(format!("{name}: {e}")))?;
+        if found.bytes != expected.bytes {
+            return Err(damaged(format!(
+                "{name} has {} bytes, the manifest says {} (truncated?)",
+                found.bytes, expected.bytes
+            )));
         }
-        std::fs::rename(dir, &old).map_err(io(dir))?;
-    }
-    std::fs::rename(&fresh, dir).map_err(io(&fresh))?;
-    if old.exists() {
-        std::fs::remove_dir_all(&old).map_err(io(&old))?;
+        if found.sha256 != expected.sha256 {
+            return Err(damaged(format!(
+                "{name}'s sha256 differs from the manifest's (corrupted)"
+            )));
+        }
     }
     Ok(())
 }
@@ -185,14 +301,41 @@ pub struct Saved {
     pub state: LoopState,
 }
 
-/// The resume folder to read: `resume/`, or after a crash between the two
-/// renames, `resume.old/`.
+/// The resume folder to read: the newest that matches its manifest, of
+/// `resume/`, `resume.previous/` and (a crash between the older layout's two
+/// renames) `resume.old/`; each one passed over is logged with why.
 fn resume_dir(checkpoints: &Path) -> Result<PathBuf, CheckpointError> {
-    [RESUME_DIR.to_string(), format!("{RESUME_DIR}.old")]
-        .into_iter()
-        .map(|name| checkpoints.join(name))
-        .find(|d| d.join("state.json").is_file())
-        .ok_or_else(|| CheckpointError::Missing(checkpoints.to_path_buf()))
+    let candidates: Vec<PathBuf> = [
+        RESUME_DIR.to_string(),
+        format!("{RESUME_DIR}{PREVIOUS_SUFFIX}"),
+        format!("{RESUME_DIR}.old"),
+    ]
+    .into_iter()
+    .map(|name| checkpoints.join(name))
+    .filter(|d| d.is_dir())
+    .collect();
+    if candidates.is_empty() {
+        return Err(CheckpointError::Missing(checkpoints.to_path_buf()));
+    }
+    let mut tried = Vec::new();
+    for dir in candidates {
+        match verify(&dir).and_then(|()| read_state(&dir).map(|_| ())) {
+            Ok(()) => {
+                if !tried.is_empty() {
+                    tracing::warn!("resuming from {} instead", dir.display());
+                }
+                return Ok(dir);
+            }
+            Err(err) => {
+                tracing::warn!("passing over a checkpoint: {err}");
+                tried.push(err);
+            }
+        }
+    }
+    Err(CheckpointError::NoneLoadable {
+        checkpoints: checkpoints.to_path_buf(),
+        tried,
+    })
 }
 
 fn read_state(dir: &Path) -> Result<LoopState, CheckpointError> {
@@ -256,3 +399,6 @@ pub fn save_best(
     )
     .map_err(io(&json))
 }
+
+#[cfg(test)]
+mod tests;
