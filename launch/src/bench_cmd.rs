@@ -23,6 +23,7 @@ pub fn run(command: &BenchCommand) -> anyhow::Result<ExitCode> {
         BenchCommand::Transport(args) => transport(args),
         BenchCommand::Metrics(args) => metrics(args),
         BenchCommand::Learner(args) => learner(args),
+        BenchCommand::Soak(args) => crate::bench_soak::run(args),
     }
 }
 

@@ -328,6 +328,39 @@ pub enum BenchCommand {
     /// Human-likeness distances: Rust vs the Python `fastdtw` on the same inputs.
     #[command(after_help = "Example:\n  himaq bench metrics --pairs 6 --demos data/demos")]
     Metrics(BenchMetricsArgs),
+    /// A door run for M minutes, sampling every process's memory, file descriptors,
+    /// threads and the shared memory; fails if any grows past 5%.
+    #[command(
+        after_help = "Example:\n  himaq bench soak --minutes 60 --kill-actor-at 20 --kill-learner-at 40 --out runs/soak\n\nRun it alone on the machine: it measures the machine's iceoryx2 shared memory."
+    )]
+    Soak(BenchSoakArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchSoakArgs {
+    /// Minutes to run.
+    #[arg(long, default_value_t = 60.0)]
+    pub minutes: f64,
+    /// Seconds between samples.
+    #[arg(long, default_value_t = 30.0)]
+    pub sample_every_s: f64,
+    /// Folder for the run, soak.csv and the plots.
+    #[arg(long, default_value = "runs/soak")]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 2)]
+    pub actors: usize,
+    /// Codebooks to train with (else the run pretrains its own first).
+    #[arg(long)]
+    pub pretrained: Option<PathBuf>,
+    /// `kill -9` actor 0 once, this many minutes in.
+    #[arg(long)]
+    pub kill_actor_at: Option<f64>,
+    /// `kill -9` the learner once, this many minutes in (it is restarted from its checkpoint).
+    #[arg(long)]
+    pub kill_learner_at: Option<f64>,
+    /// Configuration overrides for the run (KEY=VALUE, repeatable).
+    #[arg(long)]
+    pub set: Vec<String>,
 }
 
 #[derive(Debug, Args)]

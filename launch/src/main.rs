@@ -1,6 +1,7 @@
 //! `himaq`: the one command users run. See `himaq --help`.
 
 mod bench_cmd;
+mod bench_soak;
 mod bench_transport;
 mod cli;
 mod config_cmd;
