@@ -654,12 +654,14 @@ impl<'a> Machine<'a> {
         let Some(Value::Bytes(raw)) = self.plain(raw) else {
             return Err(self.error("array data is not raw bytes (object arrays are refused)"));
         };
-        let count: usize = shape.iter().product();
-        if raw.len() != count * dtype.size {
+        let needed = shape
+            .iter()
+            .try_fold(dtype.size, |n, &d| n.checked_mul(d));
+        if needed != Some(raw.len()) {
             return Err(self.error(format!(
                 "array of shape {shape:?} and {}-byte items needs {} bytes, found {}",
                 dtype.size,
-                count * dtype.size,
+                needed.map_or("more than usize::MAX".to_string(), |n| n.to_string()),
                 raw.len()
             )));
         }

@@ -169,3 +169,19 @@ fn python_reads_what_himaq_writes() {
         "float64 (2, 2) [[0.5, -1.5], [2.0, 1e-09]]"
     );
 }
+
+/// Found by reasoning about what fuzzing would hit: a shape whose product
+/// overflows is an error naming the shape, never a panic or a wrapped size.
+#[test]
+fn shapes_past_usize_are_refused() {
+    let mut bytes = Vec::new();
+    write(
+        &Value::Array(NdArray {
+            shape: vec![1 << 33, 1 << 33],
+            data: Vec::new(),
+        }),
+        &mut bytes,
+    );
+    let err = parse(&bytes).unwrap_err().to_string();
+    assert!(err.contains("more than usize::MAX bytes"), "{err}");
+}

@@ -234,18 +234,25 @@ impl Machine<'_> {
             return Err(self.error("a tensor whose size and stride differ in length"));
         }
         self.no_hooks(args[5])?;
-        let count: usize = shape.iter().product();
-        let last = offset
-            + shape
-                .iter()
-                .zip(&stride)
-                .map(|(&n, &s)| n.saturating_sub(1) * s)
-                .sum::<usize>();
-        if count > 0 && last >= storage.len() {
-            return Err(self.error(format!(
-                "a tensor of size {shape:?} and stride {stride:?} at offset {offset} reaches element {last} of a {}-element storage",
+        let out_of_range = || {
+            self.error(format!(
+                "a tensor of size {shape:?} and stride {stride:?} at offset {offset} reaches past its {}-element storage",
                 storage.len()
-            )));
+            ))
+        };
+        let count = shape
+            .iter()
+            .try_fold(1usize, |n, &d| n.checked_mul(d))
+            .ok_or_else(out_of_range)?;
+        // The furthest element the view reaches, in checked arithmetic: sizes
+        // and strides come from the file.
+        let last = shape
+            .iter()
+            .zip(&stride)
+            .try_fold(offset, |at, (&n, &s)| at.checked_add(n.saturating_sub(1).checked_mul(s)?))
+            .ok_or_else(out_of_range)?;
+        if count > 0 && last >= storage.len() {
+            return Err(out_of_range());
         }
         let mut data = Vec::with_capacity(count);
         let mut index = vec![0usize; shape.len()];

@@ -1,0 +1,57 @@
+#!/usr/bin/env bash
+# Fuzzes the readers of untrusted files with cargo fuzz (libFuzzer), a fixed
+# budget per target; not part of CI. Targets (fuzz/fuzz_targets/):
+#   pickle_demos  the restricted pickle reader on demonstration files
+#   pickle_torch  the same reader on PyTorch policy files (torch globals, legacy storages)
+# Built with optimisations and debug assertions (overflow checks on).
+# Seeds: fuzz/corpus/<target>/ (small, in the repository) and, for pickle_torch,
+# DAPG's policies in data/policies/. The working corpus grows in the cache
+# (~/.cache/himaq/fuzz/<target>); crashes land in fuzz/artifacts/<target>/, and
+# each one found becomes a regression test (common/src/demos/pickle/tests.rs).
+#
+# Usage: scripts/fuzz.sh [--seconds 600] [TARGET ...]
+# Needs a nightly toolchain (rustup toolchain install nightly); installs
+# cargo-fuzz into the cache when it is not on PATH.
+set -euo pipefail
+repo=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+cache=${HIMAQ_CACHE:-$HOME/.cache/himaq}
+seconds=600
+targets=()
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --seconds) seconds=$2; shift 2 ;;
+    -h|--help) sed -n '2,15p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -*) echo "fuzz.sh: unknown option '$1' (see --help)" >&2; exit 2 ;;
+    *) targets+=("$1"); shift ;;
+  esac
+done
+[ ${#targets[@]} -gt 0 ] || targets=(pickle_demos pickle_torch)
+
+if ! rustup toolchain list 2>/dev/null | grep -q '^nightly'; then
+  echo "fuzz.sh: cargo fuzz needs a nightly toolchain: rustup toolchain install nightly" >&2
+  exit 2
+fi
+export PATH="$cache/tools/bin:$PATH"
+if ! command -v cargo-fuzz >/dev/null; then
+  echo "installing cargo-fuzz into $cache/tools" >&2
+  cargo install --root "$cache/tools" cargo-fuzz
+fi
+
+cd "$repo/fuzz"
+for target in "${targets[@]}"; do
+  work="$cache/fuzz/$target"
+  mkdir -p "$work"
+  max_len=65536
+  if [ "$target" = pickle_torch ]; then
+    cp -n "$repo"/data/policies/*.pickle "$work"/ 2>/dev/null || true
+    max_len=100000
+  fi
+  echo "=== $target: $seconds s" >&2
+  log="$work.log"
+  cargo +nightly fuzz run -O --debug-assertions "$target" "$work" "corpus/$target" -- \
+    -max_total_time="$seconds" -max_len="$max_len" -print_final_stats=1 -timeout=10 -rss_limit_mb=2048 \
+    >"$log" 2>&1 || { echo "$target: a finding (see $log and fuzz/artifacts/$target/)" >&2; tail -30 "$log" >&2; exit 1; }
+  runs=$(grep -m1 'stat::number_of_executed_units' "$log" | awk '{print $2}')
+  units=$(ls "$work" | wc -l)
+  echo "$target: $runs executions in $seconds s, no crash, hang or leak; working corpus $units inputs" >&2
+done
