@@ -3,6 +3,7 @@
 # budget per target; not part of CI. Targets (fuzz/fuzz_targets/):
 #   pickle_demos  the restricted pickle reader on demonstration files
 #   pickle_torch  the same reader on PyTorch policy files (torch globals, legacy storages)
+#   wire_messages the decoders of transitions and weights (what crosses processes)
 # Built with optimisations and debug assertions (overflow checks on).
 # Seeds: fuzz/corpus/<target>/ (small, in the repository) and, for pickle_torch,
 # DAPG's policies in data/policies/. The working corpus grows in the cache
@@ -25,7 +26,7 @@ while [ $# -gt 0 ]; do
     *) targets+=("$1"); shift ;;
   esac
 done
-[ ${#targets[@]} -gt 0 ] || targets=(pickle_demos pickle_torch)
+[ ${#targets[@]} -gt 0 ] || targets=(pickle_demos pickle_torch wire_messages)
 
 if ! rustup toolchain list 2>/dev/null | grep -q '^nightly'; then
   echo "fuzz.sh: cargo fuzz needs a nightly toolchain: rustup toolchain install nightly" >&2

@@ -52,6 +52,8 @@ pub enum DecodeError {
     Magic(u32),
     #[error("message says {expected} bytes, has {found}")]
     Length { expected: usize, found: usize },
+    #[error("message header claims more bytes than any buffer holds ({0})")]
+    Oversized(&'static str),
     #[error("checksum mismatch: the message was corrupted")]
     Checksum,
 }
@@ -220,7 +222,13 @@ impl Transition {
             return Err(DecodeError::Magic(word(0)));
         }
         let (horizon, obs, act) = (word(6), word(7) as usize, word(8) as usize);
-        let expected = Self::wire_len(obs, horizon as usize, act);
+        // Sizes from the header, in checked arithmetic: a corrupt one must not wrap.
+        let expected = (horizon as usize)
+            .checked_mul(act)
+            .and_then(|n| n.checked_add(2 * obs))
+            .and_then(|n| n.checked_mul(4))
+            .and_then(|n| n.checked_add(TRANSITION_HEADER))
+            .ok_or(DecodeError::Oversized("obs_dim, horizon, act_dim"))?;
         if bytes.len() != expected {
             return Err(DecodeError::Length {
                 expected,
@@ -294,8 +302,12 @@ impl Weights {
         if magic != WEIGHTS_MAGIC {
             return Err(DecodeError::Magic(magic));
         }
-        let count = u64::from_le_bytes(bytes[16..24].try_into().unwrap()) as usize;
-        let expected = Self::wire_len(count);
+        let count = u64::from_le_bytes(bytes[16..24].try_into().unwrap());
+        let expected = usize::try_from(count)
+            .ok()
+            .and_then(|n| n.checked_mul(4))
+            .and_then(|n| n.checked_add(WEIGHTS_HEADER))
+            .ok_or(DecodeError::Oversized("parameter count"))?;
         if bytes.len() != expected {
             return Err(DecodeError::Length {
                 expected,
@@ -436,6 +448,20 @@ mod tests {
         let bytes = t.encode();
         assert_eq!(bytes.len(), Transition::wire_len(4, 3, 2));
         assert_eq!(Transition::decode(&bytes).unwrap(), t);
+    }
+
+    /// Header sizes that would wrap the length arithmetic are refused as such.
+    #[test]
+    fn sizes_past_any_buffer_are_refused() {
+        let mut bytes = transition().encode();
+        bytes[4 * 6..4 * 7].copy_from_slice(&u32::MAX.to_le_bytes()); // horizon
+        bytes[4 * 8..4 * 9].copy_from_slice(&u32::MAX.to_le_bytes()); // act_dim
+        bytes[4 * 7..4 * 8].copy_from_slice(&u32::MAX.to_le_bytes()); // obs_dim
+        assert!(matches!(Transition::decode(&bytes), Err(DecodeError::Oversized(_))));
+        let mut weights = vec![0u8; Weights::wire_len(1)];
+        Weights::encode_into(1, &[0.5], &mut weights);
+        weights[16..24].copy_from_slice(&((1u64 << 62) + 1).to_le_bytes());
+        assert!(matches!(Weights::decode(&weights), Err(DecodeError::Oversized(_))));
     }
 
     #[test]

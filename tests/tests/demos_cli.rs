@@ -111,6 +111,36 @@ fn bad_demo_input_is_a_clear_error() {
     );
 }
 
+/// `himaq demos record --task T --episodes N [EXTRA...] --out FILE`.
+fn record(
+    task: &str,
+    episodes: u32,
+    out: &std::path::Path,
+    extra: &[&str],
+) -> (std::process::Output, String, String) {
+    run(binary("himaq")
+        .args([
+            "demos",
+            "record",
+            "--task",
+            task,
+            "--episodes",
+            &episodes.to_string(),
+        ])
+        .args(extra)
+        .arg("--out")
+        .arg(out))
+}
+
+/// `himaq demos replay` of `path`, checked to re-simulate every demo exactly.
+fn replays_exactly(task: &str, path: &std::path::Path, what: &str) -> Value {
+    let replayed = json_of(&["demos", "replay", "--task", task], path);
+    for demo in replayed["demos"].as_array().unwrap() {
+        assert_eq!(demo["max_obs_gap"].as_f64(), Some(0.0), "{what}: {demo}");
+    }
+    replayed
+}
+
 /// Recorded rollouts say they are a policy's, re-simulate exactly from their
 /// initial states, and never overwrite a file unasked.
 #[test]
@@ -118,22 +148,12 @@ fn record_writes_expert_demos_that_replay_exactly() {
     let tmp = tempfile::tempdir().unwrap();
     for task in ["hammer", "pen", "relocate"] {
         let file = tmp.path().join(format!("{task}-v0_demos.pickle"));
-        let (output, stdout, stderr) = run(binary("himaq")
-            .args([
-                "demos",
-                "record",
-                "--task",
-                task,
-                "--episodes",
-                "3",
-                "--seed",
-                "5",
-                "--noise",
-                "0.05",
-                "--json",
-                "--out",
-            ])
-            .arg(&file));
+        let (output, stdout, stderr) = record(
+            task,
+            3,
+            &file,
+            &["--seed", "5", "--noise", "0.05", "--json"],
+        );
         assert!(output.status.success(), "{task}: {stderr}");
         let recorded: Value = serde_json::from_str(&stdout).unwrap();
         assert_eq!(recorded["kept"], 3, "{recorded}");
@@ -146,27 +166,14 @@ fn record_writes_expert_demos_that_replay_exactly() {
         );
         assert!(origin.contains("N(0, 0.05^2) noise"), "{origin}");
 
-        let replayed = json_of(&["demos", "replay", "--task", task], &file);
+        let replayed = replays_exactly(task, &file, task);
         assert_eq!(replayed["succeed_d4rl"], recorded["succeed_d4rl"], "{task}");
         assert_eq!(
             replayed["succeed_final"], recorded["succeed_final"],
             "{task}"
         );
-        for demo in replayed["demos"].as_array().unwrap() {
-            assert_eq!(demo["max_obs_gap"].as_f64(), Some(0.0), "{task}: {demo}");
-        }
 
-        let (output, _, stderr) = run(binary("himaq")
-            .args([
-                "demos",
-                "record",
-                "--task",
-                task,
-                "--episodes",
-                "1",
-                "--out",
-            ])
-            .arg(&file));
+        let (output, _, stderr) = record(task, 1, &file, &[]);
         assert!(!output.status.success());
         assert!(stderr.contains("pass --force to replace it"), "{stderr}");
     }
@@ -219,17 +226,7 @@ fn every_task_reads_from_d4rl_and_minari_layouts() {
     for task in ["door", "hammer", "pen", "relocate"] {
         let tmp = tempfile::tempdir().unwrap();
         let pickle = tmp.path().join("rollouts.pickle");
-        let (output, _, stderr) = run(binary("himaq")
-            .args([
-                "demos",
-                "record",
-                "--task",
-                task,
-                "--episodes",
-                "2",
-                "--out",
-            ])
-            .arg(&pickle));
+        let (output, _, stderr) = record(task, 2, &pickle, &[]);
         assert!(output.status.success(), "{task}: {stderr}");
         let converted = reference_python_code(TO_HDF5_LAYOUTS)
             .arg(&pickle)
@@ -248,14 +245,7 @@ fn every_task_reads_from_d4rl_and_minari_layouts() {
             let inspected = json_of(&["demos", "inspect", "--task", task], path);
             assert_eq!(inspected["format"], format, "{task}");
             assert_eq!(inspected["episodes"], 2, "{task} {format}");
-            let replayed = json_of(&["demos", "replay", "--task", task], path);
-            for demo in replayed["demos"].as_array().unwrap() {
-                assert_eq!(
-                    demo["max_obs_gap"].as_f64(),
-                    Some(0.0),
-                    "{task} {format}: {demo}"
-                );
-            }
+            replays_exactly(task, path, &format!("{task} {format}"));
         }
         // The folder lookup finds them by task name, as it does door's pickle.
         let found = json_of(&["demos", "inspect", "--task", task], tmp.path());

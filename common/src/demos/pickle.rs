@@ -654,9 +654,7 @@ impl<'a> Machine<'a> {
         let Some(Value::Bytes(raw)) = self.plain(raw) else {
             return Err(self.error("array data is not raw bytes (object arrays are refused)"));
         };
-        let needed = shape
-            .iter()
-            .try_fold(dtype.size, |n, &d| n.checked_mul(d));
+        let needed = shape.iter().try_fold(dtype.size, |n, &d| n.checked_mul(d));
         if needed != Some(raw.len()) {
             return Err(self.error(format!(
                 "array of shape {shape:?} and {}-byte items needs {} bytes, found {}",

@@ -249,7 +249,9 @@ impl Machine<'_> {
         let last = shape
             .iter()
             .zip(&stride)
-            .try_fold(offset, |at, (&n, &s)| at.checked_add(n.saturating_sub(1).checked_mul(s)?))
+            .try_fold(offset, |at, (&n, &s)| {
+                at.checked_add(n.saturating_sub(1).checked_mul(s)?)
+            })
             .ok_or_else(out_of_range)?;
         if count > 0 && last >= storage.len() {
             return Err(out_of_range());
