@@ -457,11 +457,17 @@ mod tests {
         bytes[4 * 6..4 * 7].copy_from_slice(&u32::MAX.to_le_bytes()); // horizon
         bytes[4 * 8..4 * 9].copy_from_slice(&u32::MAX.to_le_bytes()); // act_dim
         bytes[4 * 7..4 * 8].copy_from_slice(&u32::MAX.to_le_bytes()); // obs_dim
-        assert!(matches!(Transition::decode(&bytes), Err(DecodeError::Oversized(_))));
+        assert!(matches!(
+            Transition::decode(&bytes),
+            Err(DecodeError::Oversized(_))
+        ));
         let mut weights = vec![0u8; Weights::wire_len(1)];
         Weights::encode_into(1, &[0.5], &mut weights);
         weights[16..24].copy_from_slice(&((1u64 << 62) + 1).to_le_bytes());
-        assert!(matches!(Weights::decode(&weights), Err(DecodeError::Oversized(_))));
+        assert!(matches!(
+            Weights::decode(&weights),
+            Err(DecodeError::Oversized(_))
+        ));
     }
 
     #[test]
