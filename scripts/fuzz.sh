@@ -49,7 +49,9 @@ for target in "${targets[@]}"; do
   fi
   echo "=== $target: $seconds s" >&2
   log="$work.log"
-  cargo +nightly fuzz run -O --debug-assertions "$target" "$work" "corpus/$target" -- \
+  seeds=()
+  [ -d "corpus/$target" ] && seeds=("corpus/$target")
+  cargo +nightly fuzz run -O --debug-assertions "$target" "$work" "${seeds[@]}" -- \
     -max_total_time="$seconds" -max_len="$max_len" -print_final_stats=1 -timeout=10 -rss_limit_mb=2048 \
     >"$log" 2>&1 || { echo "$target: a finding (see $log and fuzz/artifacts/$target/)" >&2; tail -30 "$log" >&2; exit 1; }
   runs=$(grep -m1 'stat::number_of_executed_units' "$log" | awk '{print $2}')
