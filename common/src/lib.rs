@@ -8,6 +8,7 @@
 //! - [`transport`]: the run's iceoryx2 services;
 //! - [`torch_runtime`]: libtorch facts and device selection;
 //! - [`demos`]: finding and loading demonstration files;
+//! - [`digest`]: sha256 of files' contents;
 //! - [`expert_policy`]: DAPG's expert policies, read and run;
 //! - [`metrics`]: human-likeness distances (DTW today);
 //! - [`messages`]: what crosses process boundaries, and its wire layouts;
@@ -21,6 +22,7 @@ pub mod codebook;
 pub mod config;
 pub mod cpu;
 pub mod demos;
+pub mod digest;
 pub mod expert_policy;
 pub mod logging;
 pub mod messages;

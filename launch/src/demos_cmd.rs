@@ -214,7 +214,7 @@ fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
             .file_name()
             .unwrap_or_default()
             .to_string_lossy(),
-        sha256_hex(&bytes)
+        himaq_common::digest::sha256_hex(&bytes)
     );
     let assets_dir = assets::locate(args.assets.as_deref())?;
     let mut env = AdroitEnv::new(task, &assets_dir)?;
@@ -245,20 +245,7 @@ fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
         });
         println!("{report}");
     } else {
-        for r in &reports {
-            println!(
-                "episode {:>3} (seed {}): {} steps, return {:9.2}, goal on {:3} steps, success d4rl {:3}, final {:3}{}{}",
-                r.episode,
-                r.reset_seed,
-                r.length,
-                r.return_,
-                r.goal_steps,
-                yes_no(Some(r.success_d4rl)),
-                yes_no(Some(r.success_final)),
-                if r.terminated { "; terminated" } else { "" },
-                r.unstable.as_ref().map_or(String::new(), |why| format!("; dropped: {why}")),
-            );
-        }
+        reports.iter().for_each(print_rollout);
         println!(
             "wrote {} expert (DAPG policy) demonstrations to {}",
             recorded.len(),
@@ -269,10 +256,17 @@ fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn sha256_hex(bytes: &[u8]) -> String {
-    use sha2::Digest;
-    sha2::Sha256::digest(bytes)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect()
+fn print_rollout(r: &himaq_actor::record::RolloutReport) {
+    println!(
+        "episode {:>3} (seed {}): {} steps, return {:9.2}, goal on {:3} steps, success d4rl {:3}, final {:3}{}{}",
+        r.episode,
+        r.reset_seed,
+        r.length,
+        r.return_,
+        r.goal_steps,
+        yes_no(Some(r.success_d4rl)),
+        yes_no(Some(r.success_final)),
+        if r.terminated { "; terminated" } else { "" },
+        r.unstable.as_ref().map_or(String::new(), |why| format!("; dropped: {why}")),
+    );
 }

@@ -181,27 +181,34 @@ async fn supervise_async(
             stop_with_grace(child, ACTOR_GRACE).await;
         }
     }
+    // None: stopped while a crashed learner waited for its restart.
     let learner_status = match (learner_status, learner.child.as_mut()) {
-        (Some(status), _) => status,
-        (None, Some(child)) => stop_with_grace(child, LEARNER_GRACE)
-            .await
-            .context("waiting for the learner")?,
-        (None, None) => {
-            tracing::warn!(
-                "stopped while the learner was down: the run resumes from its last checkpoint"
-            );
-            ExitStatus::from_raw(1 << 8)
-        }
+        (Some(status), _) => Some(status),
+        (None, Some(child)) => Some(
+            stop_with_grace(child, LEARNER_GRACE)
+                .await
+                .context("waiting for the learner")?,
+        ),
+        (None, None) => None,
     };
     drop((control, health));
     node.try_cleanup_dead_nodes();
     drop(node);
-    if learner_status.success() {
-        tracing::info!("run finished cleanly");
-        Ok(ExitCode::SUCCESS)
-    } else {
-        tracing::error!("the learner failed ({learner_status})");
-        Ok(ExitCode::FAILURE)
+    match learner_status {
+        Some(status) if status.success() => {
+            tracing::info!("run finished cleanly");
+            Ok(ExitCode::SUCCESS)
+        }
+        Some(status) => {
+            tracing::error!("the learner failed ({status})");
+            Ok(ExitCode::FAILURE)
+        }
+        None => {
+            tracing::warn!(
+                "stopped while the learner was down: the run resumes from its last checkpoint"
+            );
+            Ok(ExitCode::FAILURE)
+        }
     }
 }
 
@@ -260,8 +267,9 @@ impl LearnerSlot<'_> {
     ) -> anyhow::Result<Option<ExitStatus>> {
         if self.restart_at.is_some_and(|at| Instant::now() >= at) {
             self.restart_at = None;
-            let resume =
-                himaq_learner::checkpoint::load_state(&self.run_dir.join("checkpoints")).is_ok();
+            // A damaged checkpoint makes the new learner fail, saying why, rather
+            // than start the run over.
+            let resume = himaq_learner::checkpoint::exists(&self.run_dir.join("checkpoints"));
             self.spawn(resume)?;
             return Ok(None);
         }

@@ -224,15 +224,10 @@ struct FileDigest {
 }
 
 fn digest(path: &Path) -> Result<FileDigest, CheckpointError> {
-    use sha2::Digest;
     let data = std::fs::read(path).map_err(io(path))?;
-    let sha256 = sha2::Sha256::digest(&data)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect();
     Ok(FileDigest {
         bytes: data.len() as u64,
-        sha256,
+        sha256: himaq_common::digest::sha256_hex(&data),
     })
 }
 
@@ -301,11 +296,10 @@ pub struct Saved {
     pub state: LoopState,
 }
 
-/// The resume folder to read: the newest that matches its manifest, of
-/// `resume/`, `resume.previous/` and (a crash between the older layout's two
-/// renames) `resume.old/`; each one passed over is logged with why.
-fn resume_dir(checkpoints: &Path) -> Result<PathBuf, CheckpointError> {
-    let candidates: Vec<PathBuf> = [
+/// The resume folders present, newest first: `resume/`, `resume.previous/` and
+/// (a crash between the older layout's two renames) `resume.old/`.
+fn resume_candidates(checkpoints: &Path) -> Vec<PathBuf> {
+    [
         RESUME_DIR.to_string(),
         format!("{RESUME_DIR}{PREVIOUS_SUFFIX}"),
         format!("{RESUME_DIR}.old"),
@@ -313,7 +307,19 @@ fn resume_dir(checkpoints: &Path) -> Result<PathBuf, CheckpointError> {
     .into_iter()
     .map(|name| checkpoints.join(name))
     .filter(|d| d.is_dir())
-    .collect();
+    .collect()
+}
+
+/// Whether the run has written a resume checkpoint (loadable or not: loading
+/// says which, and why not).
+pub fn exists(checkpoints: &Path) -> bool {
+    !resume_candidates(checkpoints).is_empty()
+}
+
+/// The resume folder to read: the newest of [`resume_candidates`] that matches
+/// its manifest; each one passed over is logged with why.
+fn resume_dir(checkpoints: &Path) -> Result<PathBuf, CheckpointError> {
+    let candidates = resume_candidates(checkpoints);
     if candidates.is_empty() {
         return Err(CheckpointError::Missing(checkpoints.to_path_buf()));
     }

@@ -120,7 +120,7 @@ pub fn run(
     if cfg.train.algo == AlgorithmName::Iql && cfg.iql.shared_replay && !resume {
         share_replay(&mut online, human)?;
     }
-    let mut book = Bookkeeping::open(cfg, run_dir, checkpoints, st.elapsed_s)?;
+    let mut book = Bookkeeping::open(cfg, run_dir, checkpoints, &st)?;
     let node = transport::node("learner")?;
     let guard = match cfg.train.algo {
         AlgorithmName::Iql => "--set iql.critic_layer_norm=true",
@@ -495,31 +495,31 @@ struct Bookkeeping<'a> {
     checkpoint_every: Duration,
     last_checkpoint: Instant,
     checkpoint_every_decisions: u64,
-    /// Macro decisions at the last checkpoint (or at the start).
+    /// Macro decisions at the last checkpoint (or where this process started).
     decisions_at_checkpoint: u64,
 }
 
 impl<'a> Bookkeeping<'a> {
-    /// `elapsed_s`: the run's time before this process (a resumed run's clock
-    /// goes on).
+    /// From `st`, where this process starts: a resumed run's clock and its
+    /// work since the last checkpoint go on.
     fn open(
         cfg: &TrainConfig,
         run_dir: &'a Path,
         checkpoints: std::path::PathBuf,
-        elapsed_s: f64,
+        st: &LoopState,
     ) -> Result<Self, LearnerError> {
         Ok(Self {
             run_dir,
             checkpoints,
             metrics: MetricsLog::open(&run_dir.join("metrics.jsonl"))?,
             means: StatMeans::default(),
-            started: Instant::now() - Duration::from_secs_f64(elapsed_s),
+            started: Instant::now() - Duration::from_secs_f64(st.elapsed_s),
             log_every: Duration::from_secs_f64(cfg.log.interval_s),
             last_log: Instant::now(),
             checkpoint_every: Duration::from_secs_f64(cfg.train.checkpoint_every_minutes * 60.0),
             last_checkpoint: Instant::now(),
             checkpoint_every_decisions: cfg.train.checkpoint_every_decisions,
-            decisions_at_checkpoint: u64::MAX,
+            decisions_at_checkpoint: st.counters.macro_decisions,
         })
     }
 
@@ -559,11 +559,7 @@ impl<'a> Bookkeeping<'a> {
         online: &Replay,
         rng: &rand_chacha::ChaCha8Rng,
     ) -> Result<(), LearnerError> {
-        let decisions = st.counters.macro_decisions;
-        if self.decisions_at_checkpoint == u64::MAX {
-            self.decisions_at_checkpoint = decisions; // the start (or the resumed checkpoint)
-        }
-        let work_due = decisions.saturating_sub(self.decisions_at_checkpoint)
+        let work_due = st.counters.macro_decisions - self.decisions_at_checkpoint
             >= self.checkpoint_every_decisions;
         if work_due || self.last_checkpoint.elapsed() >= self.checkpoint_every {
             self.save(st, algo, online, rng)?;

@@ -45,7 +45,10 @@ pub(super) fn check_order(
                 stream.episode_id
             );
         }
-        if t.step != 0 && stream.received == 1 {
+        // This process's first transition from the actor: its episode was under
+        // way when the learner (re)started.
+        let joined = stream.received == 1;
+        if t.step != 0 && joined {
             counters.joined_episodes += 1;
             tracing::info!(
                 actor = t.actor_id,
