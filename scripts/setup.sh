@@ -2,7 +2,11 @@
 # HiMAQ set-up: installs everything the build, the binaries and the tests need into
 # a cache outside the repository, idempotently, from the package registries only.
 #
-#   scripts/setup.sh            install what is missing, verify what is there
+#   scripts/setup.sh            install what is missing, verify what is there (the
+#                               libtorch route stays the one chosen last: CPU at first)
+#   scripts/setup.sh --cuda     switch the build to libtorch with CUDA (torch 2.13.0 and
+#                               its nvidia-* wheels: 4 GB), installing it if missing
+#   scripts/setup.sh --cpu      switch the build back to the CPU route
 #   scripts/setup.sh --with-torch-reference
 #                               also the PyTorch reference for `himaq bench codebook`
 #                               (torch 2.13.0 with its CUDA wheels: 4.7 GB; never needed
@@ -12,7 +16,11 @@
 #   HIMAQ_CACHE   where to install (default: $HOME/.cache/himaq)
 #
 # Layout of the cache (each component carries a VERSION file that is checked):
-#   libtorch/torch/{include,lib,build-version}   libtorch 2.13.0, CPU route (pruned wheel)
+#   libtorch-cpu/torch/{include,lib,build-version,ROUTE}
+#                                                libtorch 2.13.0, CPU route (pruned wheel)
+#   libtorch-cuda/{torch,nvidia}/                libtorch 2.13.0 with CUDA 13 and its libraries
+#                                                (only after --cuda)
+#   libtorch -> libtorch-cpu | libtorch-cuda     the route the build links (.cargo/config.toml)
 #   mujoco/{include/mujoco,lib}                  libmujoco 4.0.1 and its headers
 #   assets/adroit_hand/                          Adroit MJCF models, meshes, textures
 #   venv/                                        Python reference implementations (tests only)
@@ -64,11 +72,14 @@ check_cache_writable() {
 # Fail before any download when a component is present at another version: it may
 # belong to another checkout, so it is never replaced silently.
 check_versions() {
-  local file=$cache/libtorch/torch/build-version
-  if [ -e "$file" ] && [ "$(cat "$file")" != "$LIBTORCH_VERSION" ]; then
-    die "libtorch in $cache/libtorch is version $(cat "$file"), HiMAQ needs $LIBTORCH_VERSION (tch 0.26.0)" \
-      "remove it (rm -rf $cache/libtorch) and run scripts/setup.sh again, or set HIMAQ_CACHE to another folder"
-  fi
+  local file route
+  for route in libtorch libtorch-cpu libtorch-cuda; do
+    file=$cache/$route/torch/build-version
+    if [ -e "$file" ] && [ "$(cat "$file")" != "$LIBTORCH_VERSION" ]; then
+      die "libtorch in $cache/$route is version $(cat "$file"), HiMAQ needs $LIBTORCH_VERSION (tch 0.26.0)" \
+        "remove it (rm -rf $cache/$route) and run scripts/setup.sh again, or set HIMAQ_CACHE to another folder"
+    fi
+  done
   file=$cache/mujoco/VERSION
   if [ -e "$file" ] && [ "$(cat "$file")" != "$MUJOCO_VERSION" ]; then
     die "MuJoCo in $cache/mujoco is version $(cat "$file"), HiMAQ needs $MUJOCO_VERSION" \
@@ -90,9 +101,19 @@ install_apt_packages() {
     die "could not install ${missing[*]}" "apt-get install ${missing[*]}"
 }
 
-install_libtorch() {
-  local dest=$cache/libtorch
-  if [ -f "$dest/torch/build-version" ] && [ -f "$dest/torch/lib/libtorch_cpu.so" ] &&
+# Caches made before the CUDA route held the CPU route in libtorch/ itself.
+move_legacy_libtorch() {
+  if [ -d "$cache/libtorch" ] && [ ! -L "$cache/libtorch" ]; then
+    [ -e "$cache/libtorch-cpu" ] && die "both $cache/libtorch and $cache/libtorch-cpu exist" \
+      "remove the one you do not use (rm -rf $cache/libtorch) and run scripts/setup.sh again"
+    mv "$cache/libtorch" "$cache/libtorch-cpu"
+    echo cpu >"$cache/libtorch-cpu/torch/ROUTE"
+  fi
+}
+
+install_libtorch_cpu() {
+  local dest=$cache/libtorch-cpu
+  if [ -f "$dest/torch/ROUTE" ] && [ -f "$dest/torch/lib/libtorch_cpu.so" ] &&
     [ -f "$dest/torch/lib/libcudart.so.13" ]; then
     return
   fi
@@ -111,12 +132,92 @@ install_libtorch() {
   # about a missing one, an empty stand-in satisfies both.
   echo 'void himaq_libtorch_cuda_stand_in(void) {}' |
     gcc -shared -fPIC -x c - -o "$tmp/out/torch/lib/libtorch_cuda.so"
-  # The wheel has no build-version file; with one, torch-sys checks the version.
-  echo "$LIBTORCH_VERSION" >"$tmp/out/torch/build-version"
-  rm -rf "$dest"
-  mkdir -p "$dest"
-  mv "$tmp/out/torch" "$dest/torch"
+  finish_libtorch "$tmp/out" cpu "$dest"
   rm -rf "$tmp"
+}
+
+# The whole wheel and the nvidia-* wheels it requires, laid out as in site-packages:
+# libtorch_cuda.so finds them through its rpath ($ORIGIN/../../nvidia/*/lib).
+# An installed PyTorch reference of the same version is reused (hard links, no
+# second download).
+install_libtorch_cuda() {
+  local dest=$cache/libtorch-cuda
+  if [ -f "$dest/torch/ROUTE" ] && [ -f "$dest/torch/lib/libtorch_cuda.so" ] &&
+    [ -d "$dest/nvidia/cu13/lib" ]; then
+    return
+  fi
+  local tmp reference
+  tmp=$(mktemp -d "$cache/.tmp-libtorch-cuda.XXXXXX")
+  mkdir -p "$tmp/out/torch"
+  reference=$(reference_torch_site_packages)
+  if [ -n "$reference" ]; then
+    say "installing libtorch $LIBTORCH_VERSION (CUDA route) into $dest from the PyTorch reference in $reference"
+    cp -al "$reference/torch/include" "$reference/torch/lib" "$tmp/out/torch/" 2>/dev/null ||
+      cp -a "$reference/torch/include" "$reference/torch/lib" "$tmp/out/torch/"
+    cp -al "$reference/nvidia" "$tmp/out/" 2>/dev/null || cp -a "$reference/nvidia" "$tmp/out/"
+  else
+    say "installing libtorch $LIBTORCH_VERSION (CUDA route, about 4 GB) into $dest"
+    python3 -m pip download --quiet --only-binary=:all: \
+      --python-version 3.11 --implementation cp \
+      --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 \
+      --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 --platform any \
+      -d "$tmp" "torch==$LIBTORCH_VERSION" ||
+      die "could not download torch==$LIBTORCH_VERSION and its CUDA wheels from the Python package index" \
+        "check that this machine reaches the registry and that 8 GB are free in $cache"
+    unzip -q "$tmp"/torch-*.whl 'torch/include/*' 'torch/lib/*' -d "$tmp/out"
+    local wheel
+    for wheel in "$tmp"/nvidia_*.whl; do
+      unzip -q -o "$wheel" 'nvidia/*' -d "$tmp/out"
+    done
+  fi
+  rm -f "$tmp/out/torch/lib/libtorch_python.so"
+  finish_libtorch "$tmp/out" cuda "$dest"
+  rm -rf "$tmp"
+}
+
+reference_torch_site_packages() {
+  local python=$cache/venv-torch/bin/python
+  [ -x "$python" ] || return 0
+  "$python" - "$LIBTORCH_VERSION" 2>/dev/null <<'PY' || true
+import os, sys, torch
+if torch.__version__.split("+")[0] == sys.argv[1] and torch.version.cuda:
+    print(os.path.dirname(os.path.dirname(torch.__file__)))
+PY
+}
+
+# Stamps an unpacked route (build-version for torch-sys's check, ROUTE for the
+# build scripts and `himaq doctor`) and moves it into place.
+finish_libtorch() {
+  local out=$1 route=$2 dest=$3
+  echo "$LIBTORCH_VERSION" >"$out/torch/build-version"
+  echo "$route" >"$out/torch/ROUTE"
+  rm -rf "$dest"
+  mkdir -p "$(dirname "$dest")"
+  if [ "$route" = cpu ]; then
+    mkdir -p "$dest" && mv "$out/torch" "$dest/torch"
+  else
+    mv "$out" "$dest"
+  fi
+}
+
+# Points libtorch at the chosen route. A switch touches the route's ROUTE file,
+# which every build script watches: binaries are relinked, with rpaths to the
+# new route, on the next cargo build.
+select_libtorch_route() {
+  local route=$1 link=$cache/libtorch
+  if [ "$(readlink "$link" 2>/dev/null)" != "libtorch-$route" ]; then
+    [ -L "$link" ] && say "switching the libtorch route to $route (the next build relinks)"
+    rm -f "$link"
+    ln -s "libtorch-$route" "$link"
+    touch "$cache/libtorch-$route/torch/ROUTE"
+  fi
+}
+
+current_libtorch_route() {
+  case "$(readlink "$cache/libtorch" 2>/dev/null)" in
+    libtorch-cuda) echo cuda ;;
+    *) echo cpu ;;
+  esac
 }
 
 install_mujoco() {
@@ -184,8 +285,8 @@ link_runtime_libs() {
   local dir=$cache/runtime-lib f
   rm -rf "$dir"
   mkdir -p "$dir"
-  for f in "$cache"/libtorch/torch/lib/*.so* "$cache"/mujoco/lib/*.so*; do
-    ln -s "$f" "$dir/$(basename "$f")"
+  for f in "$cache"/libtorch/torch/lib/*.so* "$cache"/libtorch/nvidia/*/lib/*.so* "$cache"/mujoco/lib/*.so*; do
+    [ -e "$f" ] && ln -sf "$f" "$dir/$(basename "$f")"
   done
 }
 
@@ -210,11 +311,13 @@ link_into_repo() {
 }
 
 main() {
-  local with_torch=0 arg
+  local with_torch=0 route="" arg
   for arg in "$@"; do
     case $arg in
       --with-torch-reference) with_torch=1 ;;
-      *) die "unknown option $arg" "scripts/setup.sh [--with-torch-reference]" ;;
+      --cuda) route=cuda ;;
+      --cpu) route=cpu ;;
+      *) die "unknown option $arg" "scripts/setup.sh [--cpu | --cuda] [--with-torch-reference]" ;;
     esac
   done
   command -v cargo >/dev/null || die "cargo is not installed" "install Rust 1.89 or newer (rustup)"
@@ -223,14 +326,18 @@ main() {
   check_cache_writable
   check_versions
   install_apt_packages
-  install_libtorch
+  move_legacy_libtorch
+  [ -n "$route" ] || route=$(current_libtorch_route)
+  [ "$route" = cpu ] && install_libtorch_cpu
   install_mujoco
   install_assets
   install_reference_venv
   [ $with_torch -eq 1 ] && install_torch_reference
+  [ "$route" = cuda ] && install_libtorch_cuda
+  select_libtorch_route "$route"
   link_runtime_libs
   link_into_repo
-  say "ready: $cache ($(du -sh "$cache" 2>/dev/null | cut -f1))"
+  say "ready: $cache ($(du -sh "$cache" 2>/dev/null | cut -f1)), libtorch route: $route"
 }
 
 main "$@"

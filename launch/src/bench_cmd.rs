@@ -7,9 +7,14 @@ use anyhow::Context;
 use himaq_actor::{assets, bench};
 
 use himaq_common::codebook::CodebookShape;
-use himaq_common::config::{CodebookSection, Precision};
+use himaq_common::config::{CodebookSection, DeviceChoice, Precision};
 use himaq_common::{reference, Task};
 use himaq_learner::bench as codebook_bench;
+use himaq_learner::update_bench::{
+    adam_steps_with_subnormals, updates_per_second, SubnormalBenchRow, UpdateBenchRow, UpdateSetup,
+    Variant,
+};
+use tch::Device;
 
 use crate::cli::{
     BenchCodebookArgs, BenchCommand, BenchEnvArgs, BenchLearnerArgs, BenchMetricsArgs,
@@ -28,78 +33,37 @@ pub fn run(command: &BenchCommand) -> anyhow::Result<ExitCode> {
 }
 
 fn learner(args: &BenchLearnerArgs) -> anyhow::Result<ExitCode> {
-    use himaq_learner::update_bench::{adam_steps_with_subnormals, updates_per_second, Variant};
     anyhow::ensure!(args.threads >= 1, "--threads must be at least 1");
     tch::set_num_threads(args.threads as i32);
     // As the learner process runs.
     himaq_common::torch_runtime::keep_freed_memory();
     himaq_common::torch_runtime::set_flush_denormals(true);
-    let (task, hidden) = (Task::Door, 256);
-    let codes = 64;
+    let shape = UpdateShape {
+        obs_dim: Task::Door.obs_dim(),
+        codes: 64,
+        hidden: 256,
+        seconds: args.seconds,
+    };
+    let card = match DeviceChoice::from(args.device) {
+        DeviceChoice::Cpu => None,
+        choice => Some(himaq_common::torch_runtime::select_device(choice)?)
+            .filter(|device| device.is_cuda()),
+    };
     if !args.json {
         println!(
-            "updates per second, {} states, {codes} codes, hidden {hidden}, {} threads, {} s each",
-            task.obs_dim(),
-            args.threads,
-            args.seconds
+            "updates per second, {} states, {} codes, hidden {}, {} threads, {} s each",
+            shape.obs_dim, shape.codes, shape.hidden, args.threads, args.seconds
         );
     }
-    let mut rows = Vec::new();
-    for variant in Variant::ALL {
-        // Side by side: libtorch's optimizer ops, then the fused pass, then the
-        // fused pass with the update on two threads; each against the row before.
-        let mut before: Option<f64> = None;
-        for (parallel, fused, label) in [
-            (false, false, "serial, optimizer ops"),
-            (false, true, "serial, fused"),
-            (true, true, "parallel, fused"),
-        ] {
-            let row = updates_per_second(
-                variant,
-                parallel,
-                fused,
-                task.obs_dim(),
-                codes,
-                hidden,
-                args.seconds,
-            );
-            if !args.json {
-                let ratio = before
-                    .map(|b| format!("   x{:.2} the row above", row.updates_per_s / b))
-                    .unwrap_or_default();
-                println!(
-                    "  {:<18} {:<22} batch {:>3}   {:>7.1} updates/s{ratio}",
-                    variant.name(),
-                    label,
-                    row.batch_size,
-                    row.updates_per_s
-                );
-            }
-            before = Some(row.updates_per_s);
-            rows.push(row);
-        }
-    }
-    // Why the learner flushes subnormals to zero (`run.flush_denormals`): Adam on
-    // IQL's parameter count with a share of tiny gradients, kept vs flushed.
-    let params = 350_000;
-    if !args.json {
-        println!("Adam steps per second, {params} parameters, a share of gradients at 1e-20 (subnormal squares):");
-    }
-    let mut subnormal_rows = Vec::new();
-    for share in [0.0, 0.05, 0.3] {
-        let kept = adam_steps_with_subnormals(params, share, false, args.seconds);
-        let flushed = adam_steps_with_subnormals(params, share, true, args.seconds);
-        if !args.json {
-            println!(
-                "  {:>3.0}% tiny: subnormals kept {:>7.1} steps/s, flushed to zero {:>7.1} steps/s   x{:.2}",
-                100.0 * share,
-                kept.steps_per_s,
-                flushed.steps_per_s,
-                flushed.steps_per_s / kept.steps_per_s
-            );
-        }
-        subnormal_rows.extend([kept, flushed]);
-    }
+    let rows = match card {
+        Some(card) => updates_cpu_beside_card(&shape, card, args.json),
+        None => updates_cpu_variants(&shape, args.json),
+    };
+    let subnormal_rows = if card.is_none() {
+        adam_with_subnormals(args.seconds, args.json)
+    } else {
+        Vec::new()
+    };
     if args.json {
         println!(
             "{}",
@@ -110,6 +74,122 @@ fn learner(args: &BenchLearnerArgs) -> anyhow::Result<ExitCode> {
         );
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The network sizes and time of each `himaq bench learner` row.
+struct UpdateShape {
+    obs_dim: usize,
+    codes: usize,
+    hidden: usize,
+    seconds: f64,
+}
+
+impl UpdateShape {
+    fn time(&self, variant: Variant, setup: UpdateSetup) -> UpdateBenchRow {
+        updates_per_second(
+            variant,
+            setup,
+            self.obs_dim,
+            self.codes,
+            self.hidden,
+            self.seconds,
+        )
+    }
+}
+
+fn print_update_row(row: &UpdateBenchRow, label: &str, before: Option<f64>) {
+    let ratio = before
+        .map(|b| format!("   x{:.2} the row above", row.updates_per_s / b))
+        .unwrap_or_default();
+    println!(
+        "  {:<18} {:<22} batch {:>3}   {:>7.1} updates/s{ratio}",
+        row.variant.name(),
+        label,
+        row.batch_size,
+        row.updates_per_s
+    );
+}
+
+/// Side by side on the CPU: libtorch's optimizer ops, then the fused pass, then
+/// the fused pass with the update on two threads; each against the row before.
+fn updates_cpu_variants(shape: &UpdateShape, json: bool) -> Vec<UpdateBenchRow> {
+    let mut rows = Vec::new();
+    for variant in Variant::ALL {
+        let mut before: Option<f64> = None;
+        for (parallel, fused, label) in [
+            (false, false, "serial, optimizer ops"),
+            (false, true, "serial, fused"),
+            (true, true, "parallel, fused"),
+        ] {
+            let setup = UpdateSetup {
+                parallel,
+                fused,
+                device: Device::Cpu,
+            };
+            let row = shape.time(variant, setup);
+            if !json {
+                print_update_row(&row, label, before);
+            }
+            before = Some(row.updates_per_s);
+            rows.push(row);
+        }
+    }
+    rows
+}
+
+/// Each variant as the learner runs it on the CPU (parallel, fused), then on
+/// the card (one thread issuing kernels; libtorch's optimizer ops).
+fn updates_cpu_beside_card(shape: &UpdateShape, card: Device, json: bool) -> Vec<UpdateBenchRow> {
+    let mut rows = Vec::new();
+    for variant in Variant::ALL {
+        let cpu = shape.time(
+            variant,
+            UpdateSetup {
+                parallel: true,
+                fused: true,
+                device: Device::Cpu,
+            },
+        );
+        let gpu = shape.time(
+            variant,
+            UpdateSetup {
+                parallel: false,
+                fused: false,
+                device: card,
+            },
+        );
+        if !json {
+            print_update_row(&cpu, "cpu, parallel, fused", None);
+            print_update_row(&gpu, &gpu.device, Some(cpu.updates_per_s));
+        }
+        rows.extend([cpu, gpu]);
+    }
+    rows
+}
+
+/// Why the learner flushes subnormals to zero (`run.flush_denormals`): Adam on
+/// IQL's parameter count with a share of tiny gradients, kept vs flushed.
+fn adam_with_subnormals(seconds: f64, json: bool) -> Vec<SubnormalBenchRow> {
+    let params = 350_000;
+    if !json {
+        println!("Adam steps per second, {params} parameters, a share of gradients at 1e-20 (subnormal squares):");
+    }
+    let mut rows = Vec::new();
+    for share in [0.0, 0.05, 0.3] {
+        let kept = adam_steps_with_subnormals(params, share, false, seconds);
+        let flushed = adam_steps_with_subnormals(params, share, true, seconds);
+        if !json {
+            println!(
+                "  {:>3.0}% tiny: subnormals kept {:>7.1} steps/s, flushed to zero {:>7.1} steps/s   x{:.2}",
+                100.0 * share,
+                kept.steps_per_s,
+                flushed.steps_per_s,
+                flushed.steps_per_s / kept.steps_per_s
+            );
+        }
+        rows.extend([kept, flushed]);
+    }
+    rows
 }
 
 fn metrics(args: &BenchMetricsArgs) -> anyhow::Result<ExitCode> {

@@ -376,6 +376,24 @@ pub struct BenchMetricsArgs {
     pub demos: Option<std::path::PathBuf>,
 }
 
+/// `run.device`'s choices on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum DeviceArg {
+    Cpu,
+    Cuda,
+    Auto,
+}
+
+impl From<DeviceArg> for himaq_common::config::DeviceChoice {
+    fn from(arg: DeviceArg) -> Self {
+        match arg {
+            DeviceArg::Cpu => Self::Cpu,
+            DeviceArg::Cuda => Self::Cuda,
+            DeviceArg::Auto => Self::Auto,
+        }
+    }
+}
+
 #[derive(Debug, Args)]
 pub struct BenchLearnerArgs {
     /// Seconds per variant.
@@ -385,6 +403,11 @@ pub struct BenchLearnerArgs {
     /// gives the learner 1).
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
+    /// `cuda`: each algorithm on the CPU and on the first GPU, side by side
+    /// (an error where this build or machine has none); `auto`: the GPU where
+    /// there is one.
+    #[arg(long, value_enum, default_value_t = DeviceArg::Cpu)]
+    pub device: DeviceArg,
     #[arg(long)]
     pub json: bool,
 }

@@ -61,6 +61,7 @@ pub fn run(args: &DoctorArgs) -> anyhow::Result<ExitCode> {
     let assets_dir = assets::locate(None);
     let checks = vec![
         check_libtorch(),
+        check_cuda(),
         check_assets(&assets_dir),
         check_mujoco(&assets_dir),
         check_iceoryx2(),
@@ -99,12 +100,13 @@ pub fn run(args: &DoctorArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn check_libtorch() -> Check {
-    match std::panic::catch_unwind(torch_runtime::smoke_test) {
+    match std::panic::catch_unwind(|| torch_runtime::smoke_test(tch::Device::Cpu)) {
         Ok(Ok(report)) => Check::ok(
             "libtorch",
             format!(
-                "{} ({} threads, {} CUDA devices), forward/backward/Adam step ok (loss {:.3} -> {:.3})",
+                "{} {} route ({} threads, {} CUDA devices), forward/backward/Adam step ok (loss {:.3} -> {:.3})",
                 torch_runtime::LIBTORCH_VERSION,
+                torch_runtime::TORCH_ROUTE,
                 report.threads,
                 report.cuda_devices,
                 report.loss_before,
@@ -113,6 +115,64 @@ fn check_libtorch() -> Check {
         ),
         Ok(Err(message)) => Check::problem("libtorch", Status::Fail, message, SETUP_FIX),
         Err(_) => Check::problem("libtorch", Status::Fail, "libtorch panicked during a training step", SETUP_FIX),
+    }
+}
+
+/// What `run.device = "cuda"` would get: the route, the driver and card, and a
+/// training step on the card where there is one.
+fn check_cuda() -> Check {
+    const SWITCH: &str = "run scripts/setup.sh --cuda, then build again (the CPU route stays in the cache: --cpu switches back)";
+    let gpu = torch_runtime::gpu_facts();
+    let card = |facts: &torch_runtime::GpuFacts| {
+        format!(
+            "{} ({} MiB, driver {})",
+            facts.name, facts.memory_mib, facts.driver
+        )
+    };
+    match (torch_runtime::TORCH_ROUTE, &gpu) {
+        ("cpu", Ok(facts)) => Check::problem(
+            "cuda",
+            Status::Warn,
+            format!(
+                "{} is here but this build links the CPU route: run.device = \"cuda\" fails",
+                card(facts)
+            ),
+            SWITCH,
+        ),
+        ("cpu", Err(why)) => Check::ok(
+            "cuda",
+            format!("CPU route, no GPU wanted ({why}); run.device = \"cuda\" would fail"),
+        ),
+        (_, _) if tch::Cuda::is_available() => {
+            let step = std::panic::catch_unwind(|| torch_runtime::smoke_test(tch::Device::Cuda(0)));
+            let facts = gpu.as_ref().map_or_else(|why| why.clone(), card);
+            match step {
+                Ok(Ok(report)) => Check::ok(
+                    "cuda",
+                    format!(
+                        "CUDA route, {} device(s), cuDNN {}: {facts}; a training step on cuda:0 ok (loss {:.3} -> {:.3})",
+                        tch::Cuda::device_count(),
+                        if tch::Cuda::cudnn_is_available() { "yes" } else { "no" },
+                        report.loss_before,
+                        report.loss_after
+                    ),
+                ),
+                Ok(Err(message)) => Check::problem("cuda", Status::Fail, format!("{facts}: {message}"), SETUP_FIX),
+                Err(_) => Check::problem("cuda", Status::Fail, format!("{facts}: libtorch panicked during a training step on cuda:0"), SETUP_FIX),
+            }
+        }
+        (_, Ok(facts)) => Check::problem(
+            "cuda",
+            Status::Fail,
+            format!("CUDA route and {} but libtorch sees no CUDA device", card(facts)),
+            "check that the driver supports CUDA 13 (nvidia-smi's 'CUDA Version'), or run scripts/setup.sh --cpu",
+        ),
+        (_, Err(why)) => Check::problem(
+            "cuda",
+            Status::Warn,
+            format!("CUDA route but no GPU ({why}): run.device = \"cuda\" fails, \"auto\" uses the CPU"),
+            "on a machine without a GPU, run scripts/setup.sh --cpu and build again",
+        ),
     }
 }
 

@@ -199,7 +199,8 @@ fn write_files(
     }
     std::fs::create_dir_all(fresh).map_err(io(fresh))?;
     let learner = fresh.join("learner.safetensors");
-    Tensor::write_safetensors(&algo.state_tensors(), &learner).map_err(tensors(&learner))?;
+    Tensor::write_safetensors(&on_host(algo.state_tensors()), &learner)
+        .map_err(tensors(&learner))?;
     let replay = fresh.join("replay.safetensors");
     Tensor::write_safetensors(&online.state_tensors("online"), &replay)
         .map_err(tensors(&replay))?;
@@ -211,7 +212,8 @@ fn write_files(
     std::fs::write(&state_path, text).map_err(io(&state_path))?;
     if with_policy {
         let policy = fresh.join("policy.safetensors");
-        algo.policy().vs.save(&policy).map_err(tensors(&policy))?;
+        let variables = on_host(algo.policy().vs.variables().into_iter().collect());
+        Tensor::write_safetensors(&variables, &policy).map_err(tensors(&policy))?;
     }
     write_manifest(fresh)
 }
@@ -370,6 +372,15 @@ pub fn load(checkpoints: &Path) -> Result<Saved, CheckpointError> {
         replay: read("replay.safetensors")?,
         state: read_state(&dir)?,
     })
+}
+
+/// Tensors moved to host memory, where the file writer reads them: a learner
+/// on a GPU writes the same files as one on the CPU, which either loads.
+fn on_host(tensors: Vec<(String, Tensor)>) -> Vec<(String, Tensor)> {
+    tensors
+        .into_iter()
+        .map(|(name, t)| (name, t.to_device(tch::Device::Cpu)))
+        .collect()
 }
 
 /// Writes `params` as the best policy, with its evaluation, into `checkpoints/best/`.

@@ -46,17 +46,61 @@ pub struct Batch {
 }
 
 impl Batch {
-    /// Two batches stacked (RLPD's symmetric sampling: online then human).
-    pub fn concat(a: Batch, b: Batch) -> Batch {
+    /// The rows at each part's indices, in order (RLPD's symmetric sampling:
+    /// online then human), as one batch on `device`. The rows are gathered on
+    /// the host into one buffer and moved in one copy; on CUDA from page-locked
+    /// memory, asynchronously (libtorch keeps the buffer until the copy is done).
+    pub fn gather(parts: &[(&Replay, &[usize])], device: Device) -> Batch {
+        let obs_dim = parts.first().map_or(0, |(replay, _)| replay.obs_dim);
+        assert!(
+            parts.iter().all(|(replay, _)| replay.obs_dim == obs_dim),
+            "a batch gathered from replays of different state sizes"
+        );
+        let rows: usize = parts.iter().map(|(_, indices)| indices.len()).sum();
+        let (n, d) = (rows as i64, obs_dim as i64);
+        // Layout: states, next states (rows x d each), rewards, terminals, codes.
+        let mut host = Vec::with_capacity(rows * (2 * obs_dim + 3));
+        for field in [
+            Field::States,
+            Field::NextStates,
+            Field::Rewards,
+            Field::Terminals,
+            Field::Codes,
+        ] {
+            for (replay, indices) in parts {
+                replay.append_field(field, indices, &mut host);
+            }
+        }
+        let host = Tensor::from_slice(&host);
+        let flat = if device.is_cuda() {
+            host.pin_memory(device)
+                .to_device_(device, Kind::Float, true, false)
+        } else {
+            host
+        };
         Batch {
-            states: Tensor::cat(&[a.states, b.states], 0),
-            codes: Tensor::cat(&[a.codes, b.codes], 0),
-            rewards: Tensor::cat(&[a.rewards, b.rewards], 0),
-            next_states: Tensor::cat(&[a.next_states, b.next_states], 0),
-            terminals: Tensor::cat(&[a.terminals, b.terminals], 0),
+            states: flat.narrow(0, 0, n * d).view([n, d]),
+            next_states: flat.narrow(0, n * d, n * d).view([n, d]),
+            rewards: flat.narrow(0, 2 * n * d, n),
+            terminals: flat.narrow(0, 2 * n * d + n, n),
+            codes: flat.narrow(0, 2 * n * d + 2 * n, n).to_kind(Kind::Int64),
         }
     }
 }
+
+/// A column of replay, as `Batch::gather` lays them out.
+#[derive(Clone, Copy)]
+enum Field {
+    States,
+    NextStates,
+    Rewards,
+    Terminals,
+    Codes,
+}
+
+/// Codes travel in the batch's f32 buffer: exact below 2^24, far above any
+/// codebook's size.
+const MAX_CODE_IN_F32: i64 = 1 << 24;
 
 /// One transition's fields, for filling replay from sources other than actors.
 pub struct Row<'a> {
@@ -151,27 +195,28 @@ impl Replay {
 
     /// The transitions at `indices` as tensors on `device`.
     pub fn batch(&self, indices: &[usize], device: Device) -> Batch {
+        Batch::gather(&[(self, indices)], device)
+    }
+
+    fn append_field(&self, field: Field, indices: &[usize], out: &mut Vec<f32>) {
         let d = self.obs_dim;
-        let rows = |source: &[f32]| -> Tensor {
-            let mut out = Vec::with_capacity(indices.len() * d);
-            for &i in indices {
-                out.extend_from_slice(&source[i * d..(i + 1) * d]);
-            }
-            Tensor::from_slice(&out)
-                .view([indices.len() as i64, d as i64])
-                .to(device)
-        };
-        let column = |source: &[f32]| -> Tensor {
-            let v: Vec<f32> = indices.iter().map(|&i| source[i]).collect();
-            Tensor::from_slice(&v).to(device)
-        };
-        let codes: Vec<i64> = indices.iter().map(|&i| self.codes[i]).collect();
-        Batch {
-            states: rows(&self.states),
-            codes: Tensor::from_slice(&codes).to(device),
-            rewards: column(&self.rewards),
-            next_states: rows(&self.next_states),
-            terminals: column(&self.terminals),
+        match field {
+            Field::States => indices
+                .iter()
+                .for_each(|&i| out.extend_from_slice(&self.states[i * d..(i + 1) * d])),
+            Field::NextStates => indices
+                .iter()
+                .for_each(|&i| out.extend_from_slice(&self.next_states[i * d..(i + 1) * d])),
+            Field::Rewards => out.extend(indices.iter().map(|&i| self.rewards[i])),
+            Field::Terminals => out.extend(indices.iter().map(|&i| self.terminals[i])),
+            Field::Codes => out.extend(indices.iter().map(|&i| {
+                let code = self.codes[i];
+                assert!(
+                    (0..MAX_CODE_IN_F32).contains(&code),
+                    "code {code} in replay"
+                );
+                code as f32
+            })),
         }
     }
 
@@ -332,5 +377,25 @@ mod tests {
         assert_eq!(Vec::<i64>::try_from(&b.codes).unwrap(), vec![3, 9]);
         let mut small = Replay::new(2, 2);
         assert!(small.load_state(&saved, "online").is_err());
+    }
+
+    #[test]
+    fn a_batch_gathered_from_two_replays_keeps_their_rows_in_order() {
+        let (mut online, mut human) = (Replay::new(4, 2), Replay::new(4, 2));
+        for v in [1.0, 2.0, 3.0] {
+            row(&mut online, v);
+            row(&mut human, 10.0 + v);
+        }
+        let b = Batch::gather(&[(&online, &[2, 0]), (&human, &[1])], Device::Cpu);
+        let floats = |t: &Tensor| Vec::<f32>::try_from(t.reshape([-1])).unwrap();
+        assert_eq!(floats(&b.states), [3.0, 3.0, 1.0, 1.0, 12.0, 12.0]);
+        assert_eq!(floats(&b.next_states), [4.0, 4.0, 2.0, 2.0, 13.0, 13.0]);
+        assert_eq!(floats(&b.rewards), [3.0, 1.0, 12.0]);
+        assert_eq!(floats(&b.terminals), [0.0, 0.0, 1.0]);
+        assert_eq!(b.codes.kind(), Kind::Int64);
+        assert_eq!(Vec::<i64>::try_from(&b.codes).unwrap(), [3, 1, 12]);
+        assert_eq!(b.states.size(), [3, 2]);
+        let empty = Batch::gather(&[(&online, &[]), (&human, &[])], Device::Cpu);
+        assert_eq!(empty.states.size(), [0, 2]);
     }
 }

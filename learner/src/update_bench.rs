@@ -55,8 +55,11 @@ pub struct UpdateBenchRow {
     pub batch_size: usize,
     /// Independent networks of an update on two threads at once.
     pub parallel: bool,
-    /// Adam and Polyak averaging in one pass per parameter (`crate::fused`).
+    /// Adam and Polyak averaging in one pass per parameter (`crate::fused`;
+    /// CPU only: on a GPU libtorch's ops run whatever this says).
     pub fused: bool,
+    /// `cpu` or `cuda:N`.
+    pub device: String,
     pub updates: u64,
     pub updates_per_s: f64,
 }
@@ -79,24 +82,38 @@ fn random_replay(len: usize, obs_dim: usize, codes: usize, rng: &mut ChaCha8Rng)
     replay
 }
 
+/// How one timed update runs.
+#[derive(Debug, Clone, Copy)]
+pub struct UpdateSetup {
+    /// The update's independent networks on two threads at once.
+    pub parallel: bool,
+    /// The optimizer's one-pass loops instead of libtorch's op sequence.
+    pub fused: bool,
+    /// Where the networks, optimizer state and batches live (replay stays on
+    /// the host, as in the learner).
+    pub device: Device,
+}
+
 /// Updates per second of `variant` over about `seconds` (after a second of
-/// warm-up), with the default hyperparameters and `hidden` units; `parallel`:
-/// the update's independent networks on two threads at once; `fused`: the
-/// optimizer's one-pass loops instead of libtorch's op sequence.
+/// warm-up), with the default hyperparameters and `hidden` units.
 pub fn updates_per_second(
     variant: Variant,
-    parallel: bool,
-    fused: bool,
+    setup: UpdateSetup,
     obs_dim: usize,
     codes: usize,
     hidden: usize,
     seconds: f64,
 ) -> UpdateBenchRow {
+    let UpdateSetup {
+        parallel,
+        fused,
+        device,
+    } = setup;
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     tch::manual_seed(0);
     let online = random_replay(10_000, obs_dim, codes, &mut rng);
     let human = random_replay(5_000, obs_dim, codes, &mut rng);
-    let policy = PolicyNet::new(obs_dim, codes, hidden, Device::Cpu);
+    let policy = PolicyNet::new(obs_dim, codes, hidden, device);
     let sac = DiscreteSacConfig {
         critic_layer_norm: variant == Variant::RlpdLayerNorm,
         ..DiscreteSacConfig::default()
@@ -115,7 +132,7 @@ pub fn updates_per_second(
             };
             (
                 Box::new(
-                    Iql::new(&cfg, 0.99, policy, NetworkInit::Pytorch, Device::Cpu)
+                    Iql::new(&cfg, 0.99, policy, NetworkInit::Pytorch, device)
                         .with_parallel(parallel)
                         .with_fused(fused),
                 ),
@@ -130,7 +147,7 @@ pub fn updates_per_second(
                     0.99,
                     policy,
                     NetworkInit::Pytorch,
-                    Device::Cpu,
+                    device,
                 )
                 .with_parallel(parallel)
                 .with_fused(fused),
@@ -147,6 +164,7 @@ pub fn updates_per_second(
     while warm_up.elapsed().as_secs_f64() < 1.0 {
         algo.update(&data, &mut rng).expect("replay holds a batch");
     }
+    synchronize(device);
     let start = Instant::now();
     let mut updates = 0u64;
     while start.elapsed().as_secs_f64() < seconds {
@@ -155,13 +173,25 @@ pub fn updates_per_second(
         }
         updates += 10;
     }
+    // GPU kernels run behind the host: count only the updates that finished.
+    synchronize(device);
     UpdateBenchRow {
         variant,
         batch_size,
         parallel,
         fused,
+        device: match device {
+            Device::Cuda(i) => format!("cuda:{i}"),
+            _ => "cpu".to_string(),
+        },
         updates,
         updates_per_s: updates as f64 / start.elapsed().as_secs_f64(),
+    }
+}
+
+fn synchronize(device: Device) {
+    if let Device::Cuda(i) = device {
+        tch::Cuda::synchronize(i as i64);
     }
 }
 
@@ -240,7 +270,12 @@ mod tests {
         let _guard = crate::torch_rng_lock();
         for variant in Variant::ALL {
             for (parallel, fused) in [(false, false), (false, true), (true, true)] {
-                let row = updates_per_second(variant, parallel, fused, 39, 64, 32, 0.05);
+                let setup = UpdateSetup {
+                    parallel,
+                    fused,
+                    device: Device::Cpu,
+                };
+                let row = updates_per_second(variant, setup, 39, 64, 32, 0.05);
                 assert!(row.updates >= 10 && row.updates_per_s > 0.0, "{row:?}");
             }
         }

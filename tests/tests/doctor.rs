@@ -1,6 +1,19 @@
 //! `himaq doctor` against the real libtorch, MuJoCo, models and iceoryx2.
 
 use himaq_tests::{binary, run};
+use serde_json::Value;
+
+/// The detail line of the check called `name`.
+fn detail<'a>(report: &'a Value, name: &str) -> &'a str {
+    report["checks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["name"] == name)
+        .unwrap_or_else(|| panic!("no {name} check in {report}"))["detail"]
+        .as_str()
+        .unwrap()
+}
 
 #[test]
 fn doctor_is_green_on_a_set_up_machine() {
@@ -17,14 +30,21 @@ fn doctor_is_green_on_a_set_up_machine() {
         .collect();
     assert_eq!(
         names,
-        ["libtorch", "assets", "mujoco", "iceoryx2", "shm", "demos"]
+        ["libtorch", "cuda", "assets", "mujoco", "iceoryx2", "shm", "demos"]
     );
     for check in report["checks"].as_array().unwrap() {
-        if check["name"] != "demos" {
+        // Demos for three tasks are missing here; a card beside the CPU route
+        // is a warning.
+        if check["name"] != "demos" && check["name"] != "cuda" {
             assert_eq!(check["status"], "ok", "{check}");
         }
     }
-    let mujoco = report["checks"][2]["detail"].as_str().unwrap();
+    let route = detail(&report, "libtorch");
+    assert!(
+        route.contains("2.13.0 cpu route") || route.contains("2.13.0 cuda route"),
+        "{route}"
+    );
+    let mujoco = detail(&report, "mujoco");
     assert!(
         mujoco.contains("4.0.1") && mujoco.contains("relocate"),
         "{mujoco}"
@@ -37,7 +57,7 @@ fn doctor_finds_the_door_demos_given_by_environment() {
         .args(["doctor", "--json"])
         .env("HIMAQ_DEMOS", himaq_tests::door_demos()));
     let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
-    let detail = report["checks"][5]["detail"].as_str().unwrap();
+    let detail = detail(&report, "demos");
     assert!(
         detail.contains("door-v0_demos.pickle") && detail.contains("hand_dapg pickle"),
         "{detail}"
@@ -53,7 +73,7 @@ fn doctor_finds_the_shipped_door_demos_with_nothing_set() {
         .env_remove("XDG_DATA_HOME")
         .env("HOME", home.path()));
     let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
-    let detail = report["checks"][5]["detail"].as_str().unwrap();
+    let detail = detail(&report, "demos");
     assert!(
         detail.contains("data/demos/door-v0_demos.pickle"),
         "{detail}"

@@ -47,3 +47,27 @@ fn a_non_writable_cache_is_an_error_naming_the_variable() {
         "{stderr}"
     );
 }
+
+#[test]
+fn a_wrong_version_of_the_cuda_route_is_an_error_too() {
+    let cache = tempfile::tempdir().unwrap();
+    let torch = cache.path().join("libtorch-cuda/torch");
+    std::fs::create_dir_all(&torch).unwrap();
+    std::fs::write(torch.join("build-version"), "2.11.0\n").unwrap();
+    let (output, _, stderr) = run(setup().arg("--cuda").env("HIMAQ_CACHE", cache.path()));
+    assert!(!output.status.success());
+    assert!(
+        stderr.contains("libtorch-cuda is version 2.11.0"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn an_unknown_option_lists_the_routes() {
+    let (output, _, stderr) = run(setup().arg("--gpu"));
+    assert!(!output.status.success());
+    assert!(
+        stderr.contains("unknown option --gpu") && stderr.contains("--cpu | --cuda"),
+        "{stderr}"
+    );
+}

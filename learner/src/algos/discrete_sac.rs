@@ -150,12 +150,12 @@ impl DiscreteSac {
         if data.online.len() < batch || (human > 0 && data.human.is_empty()) {
             return None;
         }
-        let online_part = data.online.sample(online, rng, device);
-        Some(if human == 0 {
-            online_part
-        } else {
-            Batch::concat(online_part, data.human.sample(human, rng, device))
-        })
+        let online_rows = data.online.sample_indices(online, rng);
+        let human_rows = data.human.sample_indices(human, rng);
+        Some(Batch::gather(
+            &[(data.online, &online_rows), (data.human, &human_rows)],
+            device,
+        ))
     }
 
     /// One update on a given batch (online rows first, then human rows), in the

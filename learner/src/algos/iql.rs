@@ -231,12 +231,12 @@ impl Iql {
         let from_human = (0..n)
             .filter(|_| rng.gen_range(0..human + online) < human)
             .count();
-        let parts: Vec<Batch> = [(data.human, from_human), (data.online, n - from_human)]
-            .into_iter()
-            .filter(|(_, k)| *k > 0)
-            .map(|(replay, k)| replay.sample(k, rng, device))
-            .collect();
-        parts.into_iter().reduce(Batch::concat)
+        let human_rows = data.human.sample_indices(from_human, rng);
+        let online_rows = data.online.sample_indices(n - from_human, rng);
+        Some(Batch::gather(
+            &[(data.human, &human_rows), (data.online, &online_rows)],
+            device,
+        ))
     }
 
     /// One IQL step on a batch (with the prior's KL term once it is fitted).
