@@ -4,6 +4,10 @@
 #   pickle_demos  the restricted pickle reader on demonstration files
 #   pickle_torch  the same reader on PyTorch policy files (torch globals, legacy storages)
 #   wire_messages the decoders of transitions and weights (what crosses processes)
+#   properties    property tests (proptest) of the readers behind C++ and C libraries,
+#                 where libFuzzer would spend its time in libtorch or libhdf5: the
+#                 checkpoint loader, the D4RL/Minari loaders' validation and the config
+#                 loader, each run for --seconds with as many cases as fit
 # Built with optimisations and debug assertions (overflow checks on).
 # Seeds: fuzz/corpus/<target>/ (small, in the repository) and, for pickle_torch,
 # DAPG's policies in data/policies/. The working corpus grows in the cache
@@ -26,7 +30,7 @@ while [ $# -gt 0 ]; do
     *) targets+=("$1"); shift ;;
   esac
 done
-[ ${#targets[@]} -gt 0 ] || targets=(pickle_demos pickle_torch wire_messages)
+[ ${#targets[@]} -gt 0 ] || targets=(pickle_demos pickle_torch wire_messages properties)
 
 if ! rustup toolchain list 2>/dev/null | grep -q '^nightly'; then
   echo "fuzz.sh: cargo fuzz needs a nightly toolchain: rustup toolchain install nightly" >&2
@@ -38,8 +42,33 @@ if ! command -v cargo-fuzz >/dev/null; then
   cargo install --root "$cache/tools" cargo-fuzz
 fi
 
+# Each property test for about `seconds`: a calibration run of 200 cases gives
+# the rate, then one run of as many cases as the budget holds.
+run_properties() {
+  local package test filter cases start took
+  for test in "himaq-learner damaged_but_sealed" "himaq-common any_layout" "himaq-common any_input"; do
+    read -r package filter <<<"$test"
+    cargo build --release -p "$package" --lib --tests >/dev/null 2>&1 || true
+    start=$(date +%s%3N)
+    PROPTEST_CASES=200 cargo test --release -q -p "$package" --lib "$filter" >/dev/null 2>&1 ||
+      { echo "properties: $filter fails at 200 cases (cargo test -p $package --lib $filter)" >&2; exit 1; }
+    took=$(($(date +%s%3N) - start + 1))
+    cases=$((200 * 1000 * seconds / took))
+    [ "$cases" -ge 200 ] || cases=200
+    echo "=== properties: $filter, $cases cases per test (about $seconds s)" >&2
+    PROPTEST_CASES=$cases cargo test --release -q -p "$package" --lib "$filter" >"$cache/fuzz/properties-$filter.log" 2>&1 ||
+      { echo "properties: a finding in $filter (see $cache/fuzz/properties-$filter.log)" >&2; tail -30 "$cache/fuzz/properties-$filter.log" >&2; exit 1; }
+    echo "properties: $filter, $cases cases per test, no panic" >&2
+  done
+}
+
+mkdir -p "$cache/fuzz"
 cd "$repo/fuzz"
 for target in "${targets[@]}"; do
+  if [ "$target" = properties ]; then
+    (cd "$repo" && run_properties)
+    continue
+  fi
   work="$cache/fuzz/$target"
   mkdir -p "$work"
   max_len=65536

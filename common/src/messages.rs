@@ -56,6 +56,11 @@ pub enum DecodeError {
     Oversized(&'static str),
     #[error("checksum mismatch: the message was corrupted")]
     Checksum,
+    /// A checksum-valid message that no encoder writes (unknown flag bits, a
+    /// non-zero pad word, more executed steps than the horizon): refused so that
+    /// every accepted message has one encoding.
+    #[error("header field {0} holds a value no HiMAQ encoder writes")]
+    NonCanonical(&'static str),
 }
 
 /// How a macro transition ended.
@@ -74,6 +79,8 @@ impl TransitionFlags {
     fn bits(self) -> u32 {
         u32::from(self.terminal) | u32::from(self.time_limit) << 1 | u32::from(self.unstable) << 2
     }
+
+    const KNOWN_BITS: u32 = 0b111;
 
     fn from_bits(bits: u32) -> Self {
         Self {
@@ -238,6 +245,15 @@ impl Transition {
         if message_checksum(bytes, TRANSITION_CHECKSUM_AT) != long(TRANSITION_CHECKSUM_AT) {
             return Err(DecodeError::Checksum);
         }
+        if word(1) & !TransitionFlags::KNOWN_BITS != 0 {
+            return Err(DecodeError::NonCanonical("flags"));
+        }
+        if word(9) != 0 {
+            return Err(DecodeError::NonCanonical("pad"));
+        }
+        if word(5) > horizon {
+            return Err(DecodeError::NonCanonical("executed"));
+        }
         let floats: Vec<f32> = bytes[TRANSITION_HEADER..]
             .chunks_exact(4)
             .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
@@ -318,6 +334,9 @@ impl Weights {
             != u64::from_le_bytes(bytes[24..32].try_into().unwrap())
         {
             return Err(DecodeError::Checksum);
+        }
+        if bytes[4..8] != [0; 4] {
+            return Err(DecodeError::NonCanonical("pad"));
         }
         Ok(Self {
             version: u64::from_le_bytes(bytes[8..16].try_into().unwrap()),
@@ -496,6 +515,42 @@ mod tests {
             Transition::decode(&weights),
             Err(DecodeError::Magic(_))
         ));
+    }
+
+    /// What the wire fuzz target found (`fuzz/corpus/wire_messages/`): a header
+    /// with a matching checksum but bits no encoder sets decoded, to bytes that
+    /// encode differently. Each such field is refused by name.
+    #[test]
+    fn a_checksum_valid_header_no_encoder_writes_is_refused() {
+        let found = include_bytes!("../../fuzz/corpus/wire_messages/noncanonical-header.bin");
+        assert!(matches!(
+            Transition::decode(found),
+            Err(DecodeError::NonCanonical(_))
+        ));
+        let resealed = |at: usize, value: u32| {
+            let mut bytes = transition().encode();
+            bytes[at..at + 4].copy_from_slice(&value.to_le_bytes());
+            let sum = message_checksum(&bytes, TRANSITION_CHECKSUM_AT);
+            bytes[TRANSITION_CHECKSUM_AT..TRANSITION_CHECKSUM_AT + 8]
+                .copy_from_slice(&sum.to_le_bytes());
+            Transition::decode(&bytes)
+        };
+        assert_eq!(resealed(4, 0b1010), Err(DecodeError::NonCanonical("flags")));
+        assert_eq!(resealed(4 * 9, 1), Err(DecodeError::NonCanonical("pad")));
+        assert_eq!(
+            resealed(4 * 5, 4),
+            Err(DecodeError::NonCanonical("executed"))
+        );
+        assert!(resealed(4 * 5, 3).is_ok(), "all of the horizon executed");
+        let mut weights = vec![0u8; Weights::wire_len(2)];
+        Weights::encode_into(3, &[1.0, 2.0], &mut weights);
+        weights[5] = 1;
+        let sum = message_checksum(&weights, WEIGHTS_CHECKSUM_AT);
+        weights[24..32].copy_from_slice(&sum.to_le_bytes());
+        assert_eq!(
+            Weights::decode(&weights),
+            Err(DecodeError::NonCanonical("pad"))
+        );
     }
 
     #[test]

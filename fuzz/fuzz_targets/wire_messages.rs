@@ -1,9 +1,8 @@
 //! The wire decoders of what crosses process boundaries (transitions, weights):
-//! any bytes decode or are refused, never a panic; what decodes encodes to
-//! bytes that decode to the same transition. (Not always to the same bytes: a
-//! header with unknown flag bits or a non-zero pad word decodes when its
-//! checksum matches; fuzz/artifacts/ kept such an input. Only a crafted message
-//! can be like that; refusing it is left to do.)
+//! any bytes decode or are refused, never a panic; what decodes is canonical:
+//! it encodes to the very bytes it came from (a header no encoder writes, such
+//! as the one in corpus/wire_messages/ this target found, is refused:
+//! `DecodeError::NonCanonical`).
 #![no_main]
 
 // messages.rs as himaq-common compiles it (iceoryx2's derive and serde only).
@@ -13,11 +12,13 @@ mod messages;
 
 libfuzzer_sys::fuzz_target!(|data: &[u8]| {
     if let Ok(transition) = messages::Transition::decode(data) {
-        // Compared as canonical bytes, so NaN payloads compare bit for bit.
-        let canonical = transition.encode();
-        let again = messages::Transition::decode(&canonical).map(|t| t.encode());
-        assert_eq!(again, Ok(canonical), "a decoded transition round-trips");
+        // Compared as bytes, so NaN payloads compare bit for bit.
+        assert_eq!(transition.encode(), data, "a decoded transition is canonical");
     }
     let _ = messages::Weights::peek_version(data);
-    let _ = messages::Weights::decode(data);
+    if let Ok(weights) = messages::Weights::decode(data) {
+        let mut again = vec![0u8; messages::Weights::wire_len(weights.params.len())];
+        messages::Weights::encode_into(weights.version, &weights.params, &mut again);
+        assert_eq!(again, data, "decoded weights are canonical");
+    }
 });

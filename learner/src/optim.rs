@@ -180,7 +180,8 @@ impl Adam {
                 .get(&key)
                 .ok_or_else(|| TchError::FileFormat(format!("checkpoint lacks {key}")))
         };
-        self.steps = get(format!("{prefix}.steps"))?.int64_value(&[]);
+        let steps = format!("{prefix}.steps");
+        self.steps = crate::algos::scalar_i64(get(steps.clone())?, &steps)?;
         for (i, (name, p)) in self.params.iter().enumerate() {
             for (moments, tag) in [
                 (&mut self.first_moment, "m"),

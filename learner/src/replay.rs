@@ -262,14 +262,22 @@ impl Replay {
                 .ok_or_else(|| TchError::FileFormat(format!("checkpoint lacks {prefix}.{key}")))
         };
         let floats = |key: &str| -> Result<Vec<f32>, TchError> {
-            Vec::<f32>::try_from(get(key)?.to_kind(Kind::Float).flatten(0, -1))
+            Vec::<f32>::try_from(get(key)?.f_to_kind(Kind::Float)?.f_flatten(0, -1)?)
         };
-        let codes = Vec::<i64>::try_from(get("codes")?)?;
+        let integers = |key: &str| -> Result<Vec<i64>, TchError> {
+            Vec::<i64>::try_from(get(key)?.f_to_kind(Kind::Int64)?.f_flatten(0, -1)?)
+        };
+        let codes = integers("codes")?;
         let n = codes.len();
         if n > self.capacity {
             return Err(TchError::Shape(format!(
                 "{prefix}: the checkpoint holds {n} transitions, more than the configured capacity {}",
                 self.capacity
+            )));
+        }
+        if let Some(code) = codes.iter().find(|c| !(0..MAX_CODE_IN_F32).contains(*c)) {
+            return Err(TchError::Shape(format!(
+                "{prefix}: the checkpoint holds code {code}, not a codebook index"
             )));
         }
         let d = self.obs_dim;
@@ -279,20 +287,39 @@ impl Replay {
                 "{prefix}: saved states do not have {d} dimensions"
             )));
         }
+        let (rewards, terminals) = (floats("rewards")?, floats("terminals")?);
+        if rewards.len() != n || terminals.len() != n {
+            return Err(TchError::Shape(format!(
+                "{prefix}: {n} codes but {} rewards and {} terminals",
+                rewards.len(),
+                terminals.len()
+            )));
+        }
+        let cursor = integers("cursor")?;
+        let [next, pushed] = cursor[..] else {
+            return Err(TchError::Shape(format!(
+                "{prefix}.cursor: {} values, not the next slot and the count pushed",
+                cursor.len()
+            )));
+        };
+        if pushed < n as i64 || next < 0 {
+            return Err(TchError::Shape(format!(
+                "{prefix}.cursor: next slot {next}, {pushed} pushed, for {n} transitions held"
+            )));
+        }
         self.states[..n * d].copy_from_slice(&states);
         self.next_states[..n * d].copy_from_slice(&next_states);
         self.codes[..n].copy_from_slice(&codes);
-        self.rewards[..n].copy_from_slice(&floats("rewards")?);
-        self.terminals[..n].copy_from_slice(&floats("terminals")?);
-        let cursor = Vec::<i64>::try_from(get("cursor")?)?;
+        self.rewards[..n].copy_from_slice(&rewards);
+        self.terminals[..n].copy_from_slice(&terminals);
         self.len = n;
         // A smaller saved buffer is not full yet: keep appending after it.
         self.next = if n == self.capacity {
-            cursor[0] as usize % self.capacity
+            next as usize % self.capacity
         } else {
             n
         };
-        self.pushed = cursor[1] as u64;
+        self.pushed = pushed as u64;
         Ok(())
     }
 }

@@ -231,3 +231,109 @@ fn an_unknown_protocol_names_the_key() {
     let err = resolve::<TrainConfig>(None, &["train.select_by=success".into()]).unwrap_err();
     assert!(err.to_string().contains("train.select_by"), "{err}");
 }
+
+/// The config loader on files and `--set` items it never saw: every key of
+/// the defaults (and some that do not exist) with values of every TOML type,
+/// extreme numbers included, plus arbitrary text. Each resolves to a valid
+/// configuration or an error, never a panic; what resolves writes out as TOML
+/// that resolves to the same configuration. PROPTEST_CASES sets the number of
+/// cases (`scripts/fuzz.sh` runs many).
+mod any_input {
+    use proptest::prelude::*;
+
+    use super::*;
+
+    /// `section.key` of every default key, and three that are not keys.
+    fn keys() -> Vec<String> {
+        let defaults = toml::Table::try_from(TrainConfig::default()).unwrap();
+        let mut keys: Vec<String> = defaults
+            .iter()
+            .filter_map(|(section, table)| Some((section, table.as_table()?)))
+            .flat_map(|(section, table)| table.keys().map(move |key| format!("{section}.{key}")))
+            .collect();
+        keys.extend([
+            "run.nonsense".into(),
+            "nosection.key".into(),
+            "train".into(),
+        ]);
+        keys
+    }
+
+    fn value() -> impl Strategy<Value = String> {
+        prop_oneof![
+            any::<i64>().prop_map(|v| v.to_string()),
+            prop::sample::select(vec![0i64, -1, 1, 2, 1 << 31, 1 << 53, i64::MAX])
+                .prop_map(|v| v.to_string()),
+            any::<f64>().prop_map(|v| format!("{v:?}")),
+            prop::sample::select(vec!["nan", "inf", "-inf", "1e308", "-0.0", "1e-320"])
+                .prop_map(String::from),
+            any::<bool>().prop_map(|v| v.to_string()),
+            "[a-z_]{0,12}".prop_map(|v| format!("\"{v}\"")),
+            prop::sample::select(vec![
+                "door",
+                "pen",
+                "rlpd",
+                "iql",
+                "cuda",
+                "paper",
+                "ours",
+                "bootstrap"
+            ])
+            .prop_map(|v| format!("\"{v}\"")),
+            Just("[1, 2]".to_string()),
+            Just("{ a = 1 }".to_string()),
+        ]
+    }
+
+    fn entry() -> impl Strategy<Value = (String, String)> {
+        (prop::sample::select(keys()), value())
+    }
+
+    /// Entries as a TOML file, grouped by section.
+    fn file_text(entries: &[(String, String)]) -> String {
+        let mut text = String::new();
+        for (key, value) in entries {
+            match key.split_once('.') {
+                Some((section, name)) => text.push_str(&format!("[{section}]\n{name} = {value}\n")),
+                None => text.push_str(&format!("{key} = {value}\n")),
+            }
+        }
+        text
+    }
+
+    fn check(text: &str, overrides: &[String]) {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("config.toml");
+        fs::write(&path, text).unwrap();
+        if let Ok(cfg) = resolve::<TrainConfig>(Some(&path), overrides) {
+            let written = dir.path().join("written.toml");
+            fs::write(&written, to_toml(&cfg)).unwrap();
+            let again: TrainConfig = resolve(Some(&written), &[]).unwrap_or_else(|err| {
+                panic!("a resolved configuration does not resolve again: {err}\n{text}")
+            });
+            assert_eq!(again, cfg, "{text}");
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig {
+            cases: std::env::var("PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(64),
+            failure_persistence: None,
+            ..ProptestConfig::default()
+        })]
+
+        #[test]
+        fn structured_files_and_overrides_resolve_or_are_refused(
+            file in prop::collection::vec(entry(), 0..6),
+            sets in prop::collection::vec(entry(), 0..4),
+        ) {
+            let overrides: Vec<String> = sets.iter().map(|(k, v)| format!("{k}={v}")).collect();
+            check(&file_text(&file), &overrides);
+        }
+
+        #[test]
+        fn arbitrary_text_resolves_or_is_refused(text in ".{0,200}", set in ".{0,40}") {
+            check(&text, &[set]);
+        }
+    }
+}

@@ -121,13 +121,31 @@ pub fn load_d4rl(path: &Path, task: Task) -> Result<Vec<Demonstration>, DemoLoad
         })
     };
     let (terminals, timeouts) = (flag("terminals")?, flag("timeouts")?);
-    let rewards = r.array(root, "rewards")?.map(|(_, v)| v);
+    // The file is cut into episodes by row: every per-step dataset needs a row
+    // for each of the n actions.
+    let same_steps = |name: &str, rows: usize| -> Result<(), DemoLoadError> {
+        if rows == n {
+            Ok(())
+        } else {
+            Err(r.layout(format!("`{name}` has {rows} steps, `actions` has {n}")))
+        }
+    };
+    same_steps("observations", observations.rows)?;
+    let rewards = match r.array(root, "rewards")? {
+        Some((_, v)) => {
+            same_steps("rewards", v.len())?;
+            Some(v)
+        }
+        None => None,
+    };
     let infos = root.group("infos").ok();
     let mut state_fields: Vec<(&str, Matrix)> = Vec::new();
     if let Some(infos) = &infos {
         for name in ["qpos", "qvel"].iter().chain(task_fields(task)) {
             if infos.link_exists(name) {
-                state_fields.push((name, r.matrix(infos, name)?));
+                let field = r.matrix(infos, name)?;
+                same_steps(&format!("infos/{name}"), field.rows)?;
+                state_fields.push((name, field));
             }
         }
     }
@@ -148,10 +166,7 @@ pub fn load_d4rl(path: &Path, task: Task) -> Result<Vec<Demonstration>, DemoLoad
             let demo = Demonstration {
                 observations: slice_rows(&observations, from, to),
                 actions: slice_rows(&actions, from, to),
-                rewards: rewards
-                    .as_ref()
-                    .filter(|r| r.len() == n)
-                    .map(|r| r[from..to].to_vec()),
+                rewards: rewards.as_ref().map(|r| r[from..to].to_vec()),
                 init_state: has_state.then(|| {
                     state_fields
                         .iter()

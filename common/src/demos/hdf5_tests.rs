@@ -119,3 +119,170 @@ fn hdf5_errors_name_file_episode_and_field() {
         "{err}"
     );
 }
+
+/// The loaders' validation on HDF5 files of any layout they could meet: each
+/// dataset present or not, of any row count and width, as floats, integers or
+/// booleans. Every file loads into demonstrations that passed validation, or
+/// is refused with an error, never a panic. (A fuzzer would spend its time in
+/// libhdf5's own parser, whose malformed-file handling is not this project's;
+/// this targets what the loaders do with what libhdf5 returns.)
+/// PROPTEST_CASES sets the number of cases (`scripts/fuzz.sh` runs many).
+mod any_layout {
+    use proptest::prelude::*;
+
+    use super::*;
+
+    #[derive(Debug, Clone, Copy)]
+    enum Kind {
+        F64,
+        U8,
+        Bool,
+    }
+
+    /// One dataset: its name, shape and kind (values follow from the shape).
+    #[derive(Debug, Clone)]
+    struct Spec {
+        name: &'static str,
+        shape: Vec<usize>,
+        kind: Kind,
+    }
+
+    /// For each of `names`, a dataset or none; a shape of rank 1 to 3 whose
+    /// sizes are the ones that matter (none, one row, door's widths).
+    fn specs(names: &'static [&'static str]) -> impl Strategy<Value = Vec<Spec>> {
+        let one = (
+            prop_oneof![
+                3 => prop::collection::vec(prop::sample::select(vec![0usize, 1, 2, 3, 28, 30, 39]), 2),
+                1 => prop::collection::vec(prop::sample::select(vec![0usize, 1, 2, 3, 28, 30, 39]), 1..=3),
+            ],
+            prop::sample::select(vec![Kind::F64, Kind::U8, Kind::Bool]),
+        );
+        prop::collection::vec(prop::option::weighted(0.8, one), names.len()).prop_map(
+            move |chosen| {
+                names
+                    .iter()
+                    .zip(chosen)
+                    .filter_map(|(name, c)| c.map(|(shape, kind)| Spec { name, shape, kind }))
+                    .collect()
+            },
+        )
+    }
+
+    const D4RL: &[&str] = &[
+        "observations",
+        "actions",
+        "rewards",
+        "terminals",
+        "timeouts",
+        "infos/qpos",
+        "infos/qvel",
+        "infos/door_body_pos",
+    ];
+    const MINARI: &[&str] = &[
+        "episode_0/observations",
+        "episode_0/actions",
+        "episode_0/rewards",
+        "episode_0/infos/state/qpos",
+        "episode_0/infos/state/qvel",
+        "episode_0/infos/state/door_body_pos",
+        "episode_1/observations",
+        "episode_1/actions",
+        "episode_x/observations",
+    ];
+
+    fn write(path: &Path, specs: &[Spec]) {
+        let file = hdf5::File::create(path).unwrap();
+        for s in specs {
+            let (groups, name) = s.name.rsplit_once('/').unwrap_or(("", s.name));
+            let mut group: hdf5::Group = (*file).clone();
+            for part in groups.split('/').filter(|p| !p.is_empty()) {
+                group = group
+                    .group(part)
+                    .or_else(|_| group.create_group(part))
+                    .unwrap();
+            }
+            if group.link_exists(name) {
+                continue;
+            }
+            let n: usize = s.shape.iter().product();
+            let made = match s.kind {
+                Kind::F64 => group
+                    .new_dataset::<f64>()
+                    .shape(s.shape.clone())
+                    .create(name)
+                    .and_then(|d| d.write_raw(&(0..n).map(|i| i as f64 * 0.1).collect::<Vec<_>>())),
+                Kind::U8 => group
+                    .new_dataset::<u8>()
+                    .shape(s.shape.clone())
+                    .create(name)
+                    .and_then(|d| d.write_raw(&(0..n).map(|i| (i % 3) as u8).collect::<Vec<_>>())),
+                Kind::Bool => group
+                    .new_dataset::<bool>()
+                    .shape(s.shape.clone())
+                    .create(name)
+                    .and_then(|d| d.write_raw(&(0..n).map(|i| i % 4 == 3).collect::<Vec<_>>())),
+            };
+            made.unwrap();
+        }
+    }
+
+    /// What the property below found: observations (or a state field) with
+    /// fewer rows than the actions were cut past their end.
+    #[test]
+    fn per_step_datasets_shorter_than_the_actions_are_refused_by_name() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("door-human-v1.hdf5");
+        let f64s = |name, shape: Vec<usize>| Spec {
+            name,
+            shape,
+            kind: Kind::F64,
+        };
+        write(
+            &path,
+            &[
+                f64s("observations", vec![1, 39]),
+                f64s("actions", vec![2, 28]),
+            ],
+        );
+        let err = load_d4rl(&path, Task::Door).unwrap_err().to_string();
+        assert!(
+            err.contains("`observations` has 1 steps, `actions` has 2"),
+            "{err}"
+        );
+        let path = dir.path().join("door-human-v1-b.hdf5");
+        write(
+            &path,
+            &[
+                f64s("observations", vec![2, 39]),
+                f64s("actions", vec![2, 28]),
+                f64s("infos/qpos", vec![0, 30]),
+            ],
+        );
+        let err = load_d4rl(&path, Task::Door).unwrap_err().to_string();
+        assert!(err.contains("`infos/qpos` has 0 steps"), "{err}");
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig {
+            cases: std::env::var("PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(48),
+            failure_persistence: None,
+            ..ProptestConfig::default()
+        })]
+
+        #[test]
+        fn d4rl_files_of_any_layout_load_or_are_refused(specs in specs(D4RL)) {
+            let dir = tempfile::tempdir().unwrap();
+            let path = dir.path().join("door-human-v1.hdf5");
+            write(&path, &specs);
+            let _ = load_d4rl(&path, Task::Door);
+        }
+
+        #[test]
+        fn minari_files_of_any_layout_load_or_are_refused(specs in specs(MINARI)) {
+            let dir = tempfile::tempdir().unwrap();
+            let path = dir.path().join("main_data.hdf5");
+            write(&path, &specs);
+            let _ = load_minari(&path, Task::Door);
+        }
+    }
+}

@@ -86,8 +86,19 @@ pub(crate) fn load_variables(
 
 /// A scalar counter saved as a tensor.
 pub(crate) fn counter(saved: &HashMap<String, Tensor>, key: &str) -> Result<i64, TchError> {
-    saved
+    let t = saved
         .get(key)
-        .map(|t| t.int64_value(&[]))
-        .ok_or_else(|| TchError::FileFormat(format!("checkpoint lacks {key}")))
+        .ok_or_else(|| TchError::FileFormat(format!("checkpoint lacks {key}")))?;
+    scalar_i64(t, key)
+}
+
+/// The one value of a saved scalar, refused by name when it is not one value.
+pub(crate) fn scalar_i64(t: &Tensor, key: &str) -> Result<i64, TchError> {
+    if t.numel() != 1 {
+        return Err(TchError::Shape(format!(
+            "{key}: saved {:?}, a counter is one value",
+            t.size()
+        )));
+    }
+    t.f_reshape([-1])?.f_int64_value(&[0])
 }

@@ -4,7 +4,7 @@
 use himaq_common::config::{DiscreteSacConfig, NetworkInit};
 use himaq_common::policy::PolicyNet;
 use rand::SeedableRng;
-use tch::Device;
+use tch::{Device, Kind};
 
 use super::*;
 use crate::algos::discrete_sac::DiscreteSac;
@@ -161,4 +161,168 @@ fn a_failed_write_is_a_clear_error_and_leaves_the_earlier_checkpoints() {
         "the earlier checkpoint is still loadable"
     );
     assert!(!leftover, "the partial folder was removed");
+}
+
+/// What the property tests below found: a counter of several values and
+/// replay fields of different lengths panicked; each is refused by name now.
+#[test]
+fn a_counter_of_many_values_and_ragged_replay_fields_are_refused() {
+    let _guard = crate::torch_rng_lock();
+    let mut sac = algo();
+    let mut saved: HashMap<String, Tensor> = sac.state_tensors().into_iter().collect();
+    saved.insert("actor_opt.steps".into(), Tensor::from_slice(&[1i64; 10]));
+    let err = sac.load_state(&saved).unwrap_err().to_string();
+    assert!(
+        err.contains("actor_opt.steps") && err.contains("one value"),
+        "{err}"
+    );
+
+    let mut replay = Replay::new(8, 2);
+    let fields = |rewards: &[f32], cursor: &[i64]| -> HashMap<String, Tensor> {
+        HashMap::from([
+            ("online.states".into(), Tensor::from_slice(&[0f32; 4])),
+            ("online.next_states".into(), Tensor::from_slice(&[0f32; 4])),
+            ("online.codes".into(), Tensor::from_slice(&[1i64, 2])),
+            ("online.rewards".into(), Tensor::from_slice(rewards)),
+            ("online.terminals".into(), Tensor::from_slice(&[0f32; 2])),
+            ("online.cursor".into(), Tensor::from_slice(cursor)),
+        ])
+    };
+    let err = replay
+        .load_state(&fields(&[1.0], &[2, 2]), "online")
+        .unwrap_err();
+    assert!(err.to_string().contains("1 rewards"), "{err}");
+    let err = replay
+        .load_state(&fields(&[1.0, 2.0], &[2]), "online")
+        .unwrap_err();
+    assert!(err.to_string().contains("cursor"), "{err}");
+    replay
+        .load_state(&fields(&[1.0, 2.0], &[2, 2]), "online")
+        .unwrap();
+    assert_eq!(replay.len(), 2);
+}
+
+/// The loader behind the manifest, on damaged files that still match it (a
+/// crafted or re-sealed checkpoint): every file of a real checkpoint mutated
+/// (bytes flipped or overwritten, cut short, or lengthened) and the manifest
+/// written again. Loading, then restoring the algorithm and the replay from
+/// what loaded, returns a value or an error: never a panic. PROPTEST_CASES
+/// sets the number of cases (`scripts/fuzz.sh` runs many).
+mod damaged_but_sealed {
+    use proptest::prelude::*;
+
+    use super::*;
+
+    #[derive(Debug, Clone)]
+    enum Damage {
+        Flip { at: usize, mask: u8 },
+        Overwrite { at: usize, bytes: Vec<u8> },
+        Cut { keep: usize },
+        Extend { bytes: Vec<u8> },
+    }
+
+    fn damage() -> impl Strategy<Value = Damage> {
+        prop_oneof![
+            (any::<usize>(), 1..=255u8).prop_map(|(at, mask)| Damage::Flip { at, mask }),
+            (any::<usize>(), prop::collection::vec(any::<u8>(), 1..16))
+                .prop_map(|(at, bytes)| Damage::Overwrite { at, bytes }),
+            any::<usize>().prop_map(|keep| Damage::Cut { keep }),
+            prop::collection::vec(any::<u8>(), 1..64).prop_map(|bytes| Damage::Extend { bytes }),
+        ]
+    }
+
+    fn apply(bytes: &mut Vec<u8>, damage: &Damage) {
+        let len = bytes.len().max(1);
+        match damage {
+            Damage::Flip { at, mask } => {
+                if let Some(b) = bytes.get_mut(at % len) {
+                    *b ^= mask;
+                }
+            }
+            Damage::Overwrite { at, bytes: new } => {
+                let at = at % len;
+                for (i, b) in new.iter().enumerate() {
+                    if let Some(old) = bytes.get_mut(at + i) {
+                        *old = *b;
+                    }
+                }
+            }
+            Damage::Cut { keep } => bytes.truncate(keep % len),
+            Damage::Extend { bytes: more } => bytes.extend_from_slice(more),
+        }
+    }
+
+    /// A replay whose every field has rows, so the damage lands in real data.
+    fn filled_replay() -> Replay {
+        let mut replay = Replay::new(8, 2);
+        for v in 0..5 {
+            replay.push_row(crate::replay::Row {
+                state: &[v as f32, 1.0],
+                code: v,
+                reward: 0.5,
+                next_state: &[1.0, v as f32],
+                terminal: v == 4,
+            });
+        }
+        replay
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig {
+            cases: std::env::var("PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(48),
+            failure_persistence: None,
+            ..ProptestConfig::default()
+        })]
+
+        #[test]
+        fn a_resealed_damaged_checkpoint_loads_or_is_refused(
+            file in prop::sample::select(vec!["learner.safetensors", "replay.safetensors", "state.json"]),
+            damages in prop::collection::vec(damage(), 1..4),
+        ) {
+            let _guard = crate::torch_rng_lock();
+            let dir = tempfile::tempdir().unwrap();
+            let (mut sac, mut replay) = (algo(), filled_replay());
+            save(dir.path(), &sac, &replay, &state(100)).unwrap();
+            let resume = dir.path().join(RESUME_DIR);
+            let path = resume.join(file);
+            let mut bytes = std::fs::read(&path).unwrap();
+            for d in &damages {
+                apply(&mut bytes, d);
+            }
+            std::fs::write(&path, &bytes).unwrap();
+            write_manifest(&resume).unwrap();
+            if let Ok(saved) = load(dir.path()) {
+                let _ = sac.load_state(&saved.learner);
+                let _ = replay.load_state(&saved.replay, "online");
+            }
+        }
+
+        /// Well-formed files whose tensors have any length and kind: the
+        /// replay and the algorithm check what they are given.
+        #[test]
+        fn tensors_of_any_size_and_kind_are_restored_or_refused(
+            lengths in prop::collection::vec(0..12i64, 6),
+            kinds in prop::collection::vec(prop::sample::select(vec![Kind::Float, Kind::Double, Kind::Int64, Kind::Uint8]), 6),
+            values in prop::collection::vec(-3..20i64, 12),
+        ) {
+            let _guard = crate::torch_rng_lock();
+            let fields = ["states", "next_states", "codes", "rewards", "terminals", "cursor"];
+            let mut saved = HashMap::new();
+            for (i, field) in fields.iter().enumerate() {
+                let data: Vec<i64> = (0..lengths[i]).map(|j| values[j as usize % values.len()]).collect();
+                saved.insert(format!("online.{field}"), Tensor::from_slice(&data).to_kind(kinds[i]));
+            }
+            let mut replay = Replay::new(8, 2);
+            if replay.load_state(&saved, "online").is_ok() {
+                // What loaded is usable: a batch of every row.
+                let rows: Vec<usize> = (0..replay.len()).collect();
+                let _ = replay.batch(&rows, Device::Cpu);
+            }
+            let mut sac = algo();
+            let mut learner: HashMap<String, Tensor> = sac.state_tensors().into_iter().collect();
+            let name = learner.keys().nth(values[0].unsigned_abs() as usize % learner.len()).unwrap().clone();
+            learner.insert(name, Tensor::from_slice(&values[..lengths[0] as usize]).to_kind(kinds[0]));
+            let _ = sac.load_state(&learner);
+        }
+    }
 }
