@@ -19,6 +19,19 @@ use crate::cli::BenchSoakArgs;
 
 /// Growth past this, first quarter to last, fails the benchmark.
 const GROWTH_LIMIT: f64 = 0.05;
+/// Counts (file descriptors, threads) must also grow by more than this many to
+/// fail: 5% of a launcher's 30 descriptors is 1.5, and one file open for a
+/// checkpoint write at the sampling instant is not a leak; a leak grows on.
+const COUNT_SLACK: f64 = 3.0;
+
+/// Whether `quantity` grew past the limit between the two quarters' means.
+fn grew_too_much(quantity: &str, first: f64, last: f64) -> bool {
+    let relative = last / first.max(1e-9) - 1.0 > GROWTH_LIMIT;
+    match quantity {
+        "fds" | "threads" => relative && last - first > COUNT_SLACK,
+        _ => relative,
+    }
+}
 /// The share of the run counted as warm-up (replay filling, allocators settling).
 const WARMUP_SHARE: f64 = 0.1;
 const QUANTITIES: [&str; 4] = ["rss_kb", "fds", "threads", "shm_kb"];
@@ -92,12 +105,12 @@ pub fn run(args: &BenchSoakArgs) -> anyhow::Result<ExitCode> {
     let verdicts = judge(&rows, args.minutes * 60.0);
     let mut failed = false;
     println!(
-        "growth from the first to the last quarter after warm-up (limit {:.0}%):",
+        "growth from the first to the last quarter after warm-up (limit {:.0}%; for descriptors and threads also more than {COUNT_SLACK:.0}):",
         100.0 * GROWTH_LIMIT
     );
     for (role, quantity, first, last) in &verdicts {
         let growth = last / first.max(1e-9) - 1.0;
-        let bad = growth > GROWTH_LIMIT;
+        let bad = grew_too_much(quantity, *first, *last);
         failed |= bad;
         println!(
             "  {role:<10} {quantity:<8} {first:>12.0} -> {last:>12.0}  {:+6.1}%{}",
@@ -321,4 +334,21 @@ fn write_plots(out: &Path, rows: &Rows) -> anyhow::Result<()> {
         himaq_common::run_dir::write_atomically(&path, plot.to_svg())?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::grew_too_much;
+
+    #[test]
+    fn small_counts_need_more_than_jitter_to_fail() {
+        assert!(
+            !grew_too_much("fds", 29.0, 31.0),
+            "two descriptors are jitter"
+        );
+        assert!(grew_too_much("fds", 29.0, 40.0));
+        assert!(grew_too_much("threads", 100.0, 110.0));
+        assert!(grew_too_much("rss_kb", 100_000.0, 106_000.0));
+        assert!(!grew_too_much("rss_kb", 100_000.0, 104_000.0));
+    }
 }

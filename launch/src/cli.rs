@@ -232,7 +232,8 @@ pub enum ControlVerb {
 pub struct TrainArgs {
     #[arg(long, value_parser = parse_task)]
     pub task: Option<Task>,
-    #[arg(long, value_parser = ["rlpd", "sac", "iql"])]
+    /// `rlpd`, `sac` and `iql` act through the codebooks; `bc` clones the train split's primitive actions.
+    #[arg(long, value_parser = ["rlpd", "sac", "iql", "bc"])]
     pub algo: Option<String>,
     #[arg(long, value_parser = clap::value_parser!(u8).range(1..=2))]
     pub levels: Option<u8>,

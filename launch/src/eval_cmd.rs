@@ -17,11 +17,12 @@ use himaq_actor::assets;
 use himaq_actor::env::AdroitEnv;
 use himaq_actor::rollout;
 use himaq_common::codebook::MacroVqVae;
-use himaq_common::config::{self, EvalSeeds, TrainConfig};
+use himaq_common::config::{self, Algorithm, EvalSeeds, TrainConfig};
 use himaq_common::demos::{self, Demonstration};
 use himaq_common::metrics::likeness::{self, Distances, DtwMode, Trajectory};
 use himaq_common::policy::PolicyNet;
 use himaq_common::seeds::{self, derive_seed, EvaluationPurpose, SeedRange};
+use himaq_learner::algos::bc::BcPolicy;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 use tch::Device;
@@ -72,7 +73,9 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         .max(1);
     tch::set_num_threads(1);
     let pretrained = himaq_common::codebook::pretrained_run(&cfg)?.to_path_buf();
-    let (policy_path, which) = checkpoint(run_dir, args.checkpoint)?;
+    // Behaviour cloning has no evaluation rounds: its one policy is the latest.
+    let selected = cfg.train.algo != Algorithm::Bc;
+    let (policy_path, which) = checkpoint(run_dir, args.checkpoint, selected)?;
     let source = demos::locate(task, args.demos.as_deref().or(cfg.data.demos.as_deref()))?;
     let loaded = demos::load(&source, task)?;
     let origin = demos::DemoOrigin::of_set(&loaded)
@@ -303,7 +306,11 @@ fn results_stem(choice: CheckpointChoice) -> &'static str {
 
 /// The policy file: `checkpoints/best/` when asked and present, else the latest;
 /// or the offline stage's, which must exist when asked for.
-fn checkpoint(run_dir: &Path, choice: CheckpointChoice) -> anyhow::Result<(PathBuf, &'static str)> {
+fn checkpoint(
+    run_dir: &Path,
+    choice: CheckpointChoice,
+    selected: bool,
+) -> anyhow::Result<(PathBuf, &'static str)> {
     let best = run_dir.join("checkpoints/best/policy.safetensors");
     let latest = run_dir.join("checkpoints/policy.safetensors");
     if choice == CheckpointChoice::Offline {
@@ -323,7 +330,7 @@ fn checkpoint(run_dir: &Path, choice: CheckpointChoice) -> anyhow::Result<(PathB
         "{} has no policy checkpoint (checkpoints/policy.safetensors): has it trained?",
         run_dir.display()
     );
-    if choice == CheckpointChoice::Best {
+    if choice == CheckpointChoice::Best && selected {
         tracing::warn!(
             "no best checkpoint (no evaluation round finished): evaluating the latest policy"
         );
@@ -363,6 +370,9 @@ fn flatten(rows: Vec<Vec<f64>>) -> Vec<f64> {
 }
 
 fn agent_episode(cfg: &TrainConfig, policy_path: &Path, seed: u64) -> anyhow::Result<Episode> {
+    if cfg.train.algo == Algorithm::Bc {
+        return cloned_episode(cfg, policy_path, seed);
+    }
     let task = cfg.run.task;
     let codebook = MacroVqVae::load_for_training(cfg, Device::Cpu)?;
     let mut policy = PolicyNet::new(
@@ -389,21 +399,29 @@ fn agent_episode(cfg: &TrainConfig, policy_path: &Path, seed: u64) -> anyhow::Re
     })
 }
 
-/// Uniformly random primitive actions from an evaluation episode's start state.
-fn random_episode(cfg: &TrainConfig, seed: u64, index: usize) -> anyhow::Result<Episode> {
+/// Behaviour cloning's deterministic actions, one primitive step per decision.
+fn cloned_episode(cfg: &TrainConfig, policy_path: &Path, seed: u64) -> anyhow::Result<Episode> {
     let task = cfg.run.task;
+    let policy = BcPolicy::load(
+        policy_path,
+        task.obs_dim(),
+        task.act_dim(),
+        cfg.bc.hidden_dim,
+    )
+    .with_context(|| format!("loading {}", policy_path.display()))?;
     let mut env = AdroitEnv::new(task, &assets::locate(cfg.data.assets.as_deref())?)?;
     env.reset(Some(seed));
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(derive_seed(&[
-        cfg.run.seed,
-        0x726e64,
-        index as u64,
-    ]));
+    primitive_episode(&mut env, |observation| policy.act(observation))
+}
+
+/// One episode from the env's current start, `act` choosing each primitive action.
+fn primitive_episode(
+    env: &mut AdroitEnv,
+    mut act: impl FnMut(&[f64]) -> Vec<f64>,
+) -> anyhow::Result<Episode> {
     let (mut states, mut actions, mut episode_return) = (Vec::new(), Vec::new(), 0.0);
     loop {
-        let action: Vec<f64> = (0..task.act_dim())
-            .map(|_| rng.gen_range(-1.0..=1.0))
-            .collect();
+        let action = act(env.observation());
         states.extend_from_slice(env.observation());
         actions.extend_from_slice(&action);
         let step = env.step(&action)?;
@@ -417,5 +435,22 @@ fn random_episode(cfg: &TrainConfig, seed: u64, index: usize) -> anyhow::Result<
         episode_return,
         success_d4rl: env.success_d4rl(),
         success_final: env.last_goal_achieved(),
+    })
+}
+
+/// Uniformly random primitive actions from an evaluation episode's start state.
+fn random_episode(cfg: &TrainConfig, seed: u64, index: usize) -> anyhow::Result<Episode> {
+    let task = cfg.run.task;
+    let mut env = AdroitEnv::new(task, &assets::locate(cfg.data.assets.as_deref())?)?;
+    env.reset(Some(seed));
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(derive_seed(&[
+        cfg.run.seed,
+        0x726e64,
+        index as u64,
+    ]));
+    primitive_episode(&mut env, |_| {
+        (0..task.act_dim())
+            .map(|_| rng.gen_range(-1.0..=1.0))
+            .collect()
     })
 }

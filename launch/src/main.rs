@@ -1,5 +1,6 @@
 //! `himaq`: the one command users run. See `himaq --help`.
 
+mod bc_train;
 mod bench_cmd;
 mod bench_soak;
 mod bench_transport;

@@ -102,6 +102,10 @@ impl Training {
 }
 
 fn agent_name(cfg: &TrainConfig) -> String {
+    if cfg.train.algo == config::Algorithm::Bc {
+        // No codebook, no RL: the protocol's switches do not reach it.
+        return "BC".to_string();
+    }
     let base = if cfg.codebook.levels == 2 {
         "HiMAQ"
     } else {

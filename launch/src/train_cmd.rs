@@ -62,6 +62,11 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     cfg.run.out = Some(dir.canonicalize()?);
     std::fs::write(dir.join("config.toml"), config::to_toml(&cfg))?;
     crate::provenance::record(&dir, "train")?;
+    if cfg.train.algo == Algorithm::Bc {
+        let code = crate::bc_train::train(&cfg, &dir)?;
+        println!("{}", dir.display());
+        return Ok(code);
+    }
     tracing::info!(
         "training {} on {} with {} actors into {}",
         cfg.train.algo.name(),
@@ -87,6 +92,11 @@ fn resume(args: &TrainArgs, dir: &Path) -> anyhow::Result<ExitCode> {
     );
     let overrides = changes_to_a_run(args);
     let cfg: TrainConfig = config::resolve(Some(&file), &overrides)?;
+    anyhow::ensure!(
+        cfg.train.algo != Algorithm::Bc,
+        "{} is a behaviour cloning run, which trains in one go: start a new one (--set bc.epochs=N for longer)",
+        dir.display()
+    );
     let state = checkpoint::load_state(&dir.join("checkpoints"))?;
     let done = state.counters.macro_decisions;
     anyhow::ensure!(

@@ -192,6 +192,7 @@ fn maq_windows(
                 w.next_states.extend_from_slice(next.observations.row(at));
                 w.terminals.push(last);
             }
+            Algorithm::Bc => unreachable!("behaviour cloning learns from primitive actions"),
             Algorithm::Rlpd | Algorithm::Sac => {
                 w.rewards.push(reward);
                 w.next_states

@@ -68,6 +68,9 @@ fn main() -> anyhow::Result<()> {
     let human = match cfg.train.algo {
         Algorithm::Sac => Replay::new(1, task.obs_dim()),
         Algorithm::Rlpd | Algorithm::Iql => human_transitions(&cfg, &codebook)?,
+        Algorithm::Bc => anyhow::bail!(
+            "train.algo = \"bc\" trains within `himaq train` itself, not in a learner process"
+        ),
     };
     let mut algo: Box<dyn algos::Algorithm> = match cfg.train.algo {
         Algorithm::Rlpd => Box::new(
@@ -89,6 +92,7 @@ fn main() -> anyhow::Result<()> {
             Iql::new(&cfg.iql, cfg.train.gamma, policy, cfg.run.init, device)
                 .with_parallel(cfg.run.parallel_update),
         ),
+        Algorithm::Bc => unreachable!("refused above"),
     };
     let inputs = runtime::LearnerInputs {
         cfg: &cfg,
@@ -121,7 +125,7 @@ fn human_transitions(cfg: &TrainConfig, codebook: &MacroVqVae) -> anyhow::Result
         .with_context(|| format!("the demos in {}", source.path.display()))?;
     let semantics = match cfg.train.algo {
         Algorithm::Iql => cfg.iql.human_transitions,
-        Algorithm::Rlpd | Algorithm::Sac => cfg.rlpd.human_transitions,
+        Algorithm::Rlpd | Algorithm::Sac | Algorithm::Bc => cfg.rlpd.human_transitions,
     };
     let human = human_data::relabel(codebook, &loaded, &train, semantics, cfg.train.algo)?;
     tracing::info!(

@@ -434,3 +434,59 @@ fn iql_learns_offline_first_and_sac_needs_no_demos() {
     assert!(!output.status.success());
     assert!(stderr.contains("no offline-stage checkpoint"), "{stderr}");
 }
+
+/// Behaviour cloning end to end: `himaq train --algo bc` clones the train split
+/// in-process (no actors), writes a metrics line per epoch and a policy that
+/// `himaq eval` rolls out like any agent, and `himaq report` names it BC beside
+/// the paper's BC row.
+#[test]
+fn bc_clones_the_train_split_and_is_evaluated_and_reported() {
+    let demos = door_demos();
+    let tmp = tempfile::tempdir().unwrap();
+    let pretrained = tmp.path().join("pretrain");
+    pretrain_small(&demos, &pretrained, 2, 1, 3);
+    let out = tmp.path().join("bc");
+    let log = train(
+        &["--algo", "bc", "--pretrained", pretrained.to_str().unwrap()],
+        &["bc.epochs=8", "bc.hidden_dim=64"],
+        Some(&out),
+    );
+    assert!(!log.contains("actor"), "BC started actors: {log}");
+    let lines = metrics(&out);
+    assert_eq!(lines.len(), 8, "{lines:?}");
+    let loss = |r: &Value| r["bc_loss"].as_f64().unwrap();
+    assert!(loss(&lines[7]) < 0.5 * loss(&lines[0]), "{lines:?}");
+    assert!(lines
+        .iter()
+        .all(|r| r["bc_test_loss"].is_f64() && r["phase"] == "bc"));
+    assert!(out.join("checkpoints/policy.safetensors").is_file());
+
+    let (output, stdout, stderr) = run(binary("himaq").arg("eval").arg(&out).args([
+        "--episodes",
+        "2",
+        "--random-episodes",
+        "2",
+        "--json",
+    ]));
+    assert!(output.status.success(), "{stderr}");
+    assert!(!stderr.contains("no best checkpoint"), "{stderr}");
+    let result: Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(result["algo"], "bc");
+    assert_eq!(result["episodes"], 2);
+    assert!(result["dtw_a"]["normalized"].is_f64(), "{result}");
+
+    let report = tmp.path().join("report");
+    let (output, _, stderr) = run(binary("himaq")
+        .arg("report")
+        .arg(&out)
+        .arg("--out")
+        .arg(&report));
+    assert!(output.status.success(), "{stderr}");
+    let table = std::fs::read_to_string(report.join("report.md")).unwrap();
+    assert!(table.contains("| BC | door |"), "{table}");
+    assert!(table.contains("| BC (paper) | door | 0.18"), "{table}");
+
+    let (output, _, stderr) = run(binary("himaq").args(["train", "--resume"]).arg(&out));
+    assert!(!output.status.success());
+    assert!(stderr.contains("trains in one go"), "{stderr}");
+}

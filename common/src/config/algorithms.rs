@@ -253,3 +253,37 @@ impl IqlConfig {
         in_range("iql.replay_capacity", self.replay_capacity, 1, 100_000_000)
     }
 }
+
+/// Behaviour cloning on the train split's primitive actions (section `[bc]`,
+/// algorithm `bc`): the imitation reference of the papers' tables. Neither
+/// MAQ's code nor the papers give its settings; these are the usual ones for
+/// Adroit BC (an MLP obs -> 256 -> 256 -> actions, Adam, mean squared error).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BcConfig {
+    pub hidden_dim: usize,
+    pub learning_rate: f64,
+    pub batch_size: usize,
+    /// Passes over the train split's (observation, action) pairs.
+    pub epochs: usize,
+}
+
+impl Default for BcConfig {
+    fn default() -> Self {
+        Self {
+            hidden_dim: 256,
+            learning_rate: 1e-3,
+            batch_size: 256,
+            epochs: 100,
+        }
+    }
+}
+
+impl BcConfig {
+    pub(super) fn validate(&self) -> Result<(), ConfigError> {
+        in_range("bc.hidden_dim", self.hidden_dim, 1, 1 << 16)?;
+        positive("bc.learning_rate", self.learning_rate)?;
+        in_range("bc.batch_size", self.batch_size, 1, 1 << 20)?;
+        in_range("bc.epochs", self.epochs, 1, 1 << 20)
+    }
+}

@@ -81,6 +81,8 @@ pub struct TrainConfig {
     /// RLPD's symmetric sampling.
     pub rlpd: RlpdConfig,
     pub iql: IqlConfig,
+    /// Behaviour cloning's hyperparameters (algorithm `bc`).
+    pub bc: BcConfig,
     pub runtime: RuntimeSection,
     pub log: LogSection,
 }
@@ -97,6 +99,7 @@ impl RunKind for TrainConfig {
         self.sac.validate()?;
         self.rlpd.validate()?;
         self.iql.validate()?;
+        self.bc.validate()?;
         if self.train.policy_over == PolicyOver::Action
             && self.codebook.decoder_input != DecoderInput::Action
         {
@@ -117,6 +120,7 @@ impl TrainConfig {
         match self.train.algo {
             Algorithm::Iql => self.iql.replay_capacity,
             Algorithm::Rlpd | Algorithm::Sac => self.train.replay_capacity,
+            Algorithm::Bc => 0,
         }
     }
 }

@@ -404,6 +404,9 @@ pub enum Algorithm {
     Sac,
     /// Implicit Q-learning: offline on human data, then online fine-tuning.
     Iql,
+    /// Behaviour cloning on the train split's primitive actions: no codebook,
+    /// no actors, trained within `himaq train` itself.
+    Bc,
 }
 
 impl Algorithm {
@@ -412,6 +415,7 @@ impl Algorithm {
             Algorithm::Rlpd => "rlpd",
             Algorithm::Sac => "sac",
             Algorithm::Iql => "iql",
+            Algorithm::Bc => "bc",
         }
     }
 }

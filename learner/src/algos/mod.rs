@@ -3,6 +3,7 @@
 //! [`iql`] (with MAQ's [`behaviour_prior`]). The learner loop drives them through
 //! [`Algorithm`].
 
+pub mod bc;
 pub mod behaviour_prior;
 pub mod discrete_sac;
 pub mod iql;
