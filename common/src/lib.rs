@@ -34,6 +34,7 @@ pub mod reference;
 pub mod run_dir;
 pub mod seeds;
 pub mod task;
+pub mod testing;
 pub mod torch_runtime;
 pub mod transport;
 

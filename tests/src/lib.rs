@@ -38,6 +38,17 @@ pub fn run(cmd: &mut Command) -> (Output, String, String) {
     (output, stdout, stderr)
 }
 
+/// `himaq report RUNS --out OUT`, which must succeed; its report.md.
+pub fn report_markdown(runs: &[&Path], out: &Path) -> String {
+    let (output, _, stderr) = run(binary("himaq")
+        .arg("report")
+        .args(runs)
+        .arg("--out")
+        .arg(out));
+    assert!(output.status.success(), "{stderr}");
+    std::fs::read_to_string(out.join("report.md")).unwrap()
+}
+
 /// A command running `code` (Python source) in the reference interpreter
 /// (`HIMAQ_REFERENCE_PYTHON`, else set-up's venv, as `himaq_common::reference`
 /// finds it), with warnings off; the caller adds arguments.

@@ -3,7 +3,7 @@
 //! pen drops): record, pretrain, train, evaluate and report, each labelled as
 //! expert rather than human data.
 
-use himaq_tests::{binary, pretrain_small_task, run};
+use himaq_tests::{binary, pretrain_small_task, report_markdown, run};
 use serde_json::Value;
 
 #[test]
@@ -85,14 +85,7 @@ fn pen_trains_and_evaluates_on_recorded_expert_demos() {
     let table = std::fs::read_to_string(out.join("eval/eval.md")).unwrap();
     assert!(table.contains("not human ones"), "{table}");
 
-    let report = tmp.path().join("report");
-    let (output, _, stderr) = run(binary("himaq")
-        .arg("report")
-        .arg(&out)
-        .arg("--out")
-        .arg(&report));
-    assert!(output.status.success(), "{stderr}");
-    let md = std::fs::read_to_string(report.join("report.md")).unwrap();
+    let md = report_markdown(&[&out], &tmp.path().join("report"));
     assert!(md.contains("| pen (expert demos) |"), "{md}");
     assert!(
         md.contains("scored against expert (DAPG policy) demonstrations"),

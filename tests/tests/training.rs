@@ -6,7 +6,7 @@
 
 use std::path::Path;
 
-use himaq_tests::{binary, door_demos, pretrain_small, run};
+use himaq_tests::{binary, door_demos, pretrain_small, report_markdown, run};
 use serde_json::Value;
 
 fn metrics(run_dir: &Path) -> Vec<Value> {
@@ -475,14 +475,7 @@ fn bc_clones_the_train_split_and_is_evaluated_and_reported() {
     assert_eq!(result["episodes"], 2);
     assert!(result["dtw_a"]["normalized"].is_f64(), "{result}");
 
-    let report = tmp.path().join("report");
-    let (output, _, stderr) = run(binary("himaq")
-        .arg("report")
-        .arg(&out)
-        .arg("--out")
-        .arg(&report));
-    assert!(output.status.success(), "{stderr}");
-    let table = std::fs::read_to_string(report.join("report.md")).unwrap();
+    let table = report_markdown(&[&out], &tmp.path().join("report"));
     assert!(table.contains("| BC | door |"), "{table}");
     assert!(table.contains("| BC (paper) | door | 0.18"), "{table}");
 

@@ -317,7 +317,7 @@ mod any_input {
 
     proptest! {
         #![proptest_config(ProptestConfig {
-            cases: std::env::var("PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(64),
+            cases: crate::testing::property_cases(64),
             failure_persistence: None,
             ..ProptestConfig::default()
         })]

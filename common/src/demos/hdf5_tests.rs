@@ -264,7 +264,7 @@ mod any_layout {
 
     proptest! {
         #![proptest_config(ProptestConfig {
-            cases: std::env::var("PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(48),
+            cases: crate::testing::property_cases(48),
             failure_persistence: None,
             ..ProptestConfig::default()
         })]

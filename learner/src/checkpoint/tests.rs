@@ -269,7 +269,7 @@ mod damaged_but_sealed {
 
     proptest! {
         #![proptest_config(ProptestConfig {
-            cases: std::env::var("PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(48),
+            cases: himaq_common::testing::property_cases(48),
             failure_persistence: None,
             ..ProptestConfig::default()
         })]
