@@ -38,6 +38,20 @@ pub fn run(cmd: &mut Command) -> (Output, String, String) {
     (output, stdout, stderr)
 }
 
+/// `himaq eval RUN --episodes 2 --random-episodes 2 --json EXTRA`, which must
+/// succeed: its JSON and its log.
+pub fn eval_two_episodes(run_dir: &Path, extra: &[&str]) -> (serde_json::Value, String) {
+    let (output, stdout, stderr) = run(binary("himaq")
+        .arg("eval")
+        .arg(run_dir)
+        .args(["--episodes", "2", "--random-episodes", "2", "--json"])
+        .args(extra));
+    assert!(output.status.success(), "{stderr}");
+    let json = serde_json::from_str(&stdout)
+        .unwrap_or_else(|err| panic!("not JSON ({err}): {stdout}\n{stderr}"));
+    (json, stderr)
+}
+
 /// `himaq report RUNS --out OUT`, which must succeed; its report.md.
 pub fn report_markdown(runs: &[&Path], out: &Path) -> String {
     let (output, _, stderr) = run(binary("himaq")

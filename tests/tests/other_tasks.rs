@@ -3,7 +3,7 @@
 //! pen drops): record, pretrain, train, evaluate and report, each labelled as
 //! expert rather than human data.
 
-use himaq_tests::{binary, pretrain_small_task, report_markdown, run};
+use himaq_tests::{binary, eval_two_episodes, pretrain_small_task, report_markdown, run};
 use serde_json::Value;
 
 #[test]
@@ -71,15 +71,7 @@ fn pen_trains_and_evaluates_on_recorded_expert_demos() {
     let episodes = last["episodes"].as_u64().unwrap();
     assert!(episodes * 12 >= 400, "{last}");
 
-    let (output, stdout, stderr) = run(binary("himaq").arg("eval").arg(&out).args([
-        "--episodes",
-        "2",
-        "--random-episodes",
-        "2",
-        "--json",
-    ]));
-    assert!(output.status.success(), "{stderr}");
-    let eval: Value = serde_json::from_str(&stdout).unwrap();
+    let (eval, _) = eval_two_episodes(&out, &[]);
     assert_eq!(eval["task"], "pen");
     assert_eq!(eval["demonstrations"], "expert (DAPG policy)");
     let table = std::fs::read_to_string(out.join("eval/eval.md")).unwrap();

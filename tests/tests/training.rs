@@ -6,7 +6,7 @@
 
 use std::path::Path;
 
-use himaq_tests::{binary, door_demos, pretrain_small, report_markdown, run};
+use himaq_tests::{binary, door_demos, eval_two_episodes, pretrain_small, report_markdown, run};
 use serde_json::Value;
 
 fn metrics(run_dir: &Path) -> Vec<Value> {
@@ -155,15 +155,7 @@ fn rlpd_learns_evaluates_stops_and_resumes() {
     assert!(first_after["elapsed_s"].as_f64() >= last["elapsed_s"].as_f64());
 
     // Evaluation: the interface's JSON, references cached on first use.
-    let eval = |extra: &[&str]| {
-        let (output, stdout, stderr) = run(binary("himaq")
-            .arg("eval")
-            .arg(&out)
-            .args(["--episodes", "2", "--random-episodes", "2", "--json"])
-            .args(extra));
-        assert!(output.status.success(), "{stderr}");
-        (serde_json::from_str::<Value>(&stdout).unwrap(), stderr)
-    };
+    let eval = |extra: &[&str]| eval_two_episodes(&out, extra);
     let (e, log) = eval(&[]);
     assert!(log.contains("computing D_random"), "{log}");
     for key in [
@@ -461,16 +453,8 @@ fn bc_clones_the_train_split_and_is_evaluated_and_reported() {
         .all(|r| r["bc_test_loss"].is_f64() && r["phase"] == "bc"));
     assert!(out.join("checkpoints/policy.safetensors").is_file());
 
-    let (output, stdout, stderr) = run(binary("himaq").arg("eval").arg(&out).args([
-        "--episodes",
-        "2",
-        "--random-episodes",
-        "2",
-        "--json",
-    ]));
-    assert!(output.status.success(), "{stderr}");
+    let (result, stderr) = eval_two_episodes(&out, &[]);
     assert!(!stderr.contains("no best checkpoint"), "{stderr}");
-    let result: Value = serde_json::from_str(&stdout).unwrap();
     assert_eq!(result["algo"], "bc");
     assert_eq!(result["episodes"], 2);
     assert!(result["dtw_a"]["normalized"].is_f64(), "{result}");
