@@ -448,6 +448,9 @@ fn papers_rows(groups: &BTreeMap<(String, String), Vec<&Evaluated>>) -> String {
 fn training_markdown(groups: &BTreeMap<(String, String), Vec<&Evaluated>>) -> String {
     let mut md = String::from("\nDuring training (the evaluation rounds, success at the final step; Q past bound: runs whose batch mean |Q| exceeded max |macro reward| / (1 - gamma) at some point):\n\n| agent | task | seeds | peak round | last round | Q past bound |\n| --- | --- | --- | --- | --- | --- |\n");
     for ((agent, task), members) in groups {
+        if members.iter().all(|r| r.training.rounds == 0) {
+            continue; // no evaluation rounds: behaviour cloning
+        }
         let over = |f: &dyn Fn(&Training) -> f64| -> Vec<f64> {
             members.iter().map(|r| f(&r.training)).collect()
         };
@@ -470,8 +473,15 @@ fn per_run_markdown(runs: &[Evaluated]) -> String {
         let raw = |k: &str| e[k]["raw"].as_f64().unwrap_or(f64::NAN);
         let num = |k: &str| e[k].as_f64().unwrap_or(f64::NAN);
         let t = r.training;
+        let round = |v: f64| {
+            if t.rounds == 0 {
+                "—".to_string()
+            } else {
+                format!("{v:.2}")
+            }
+        };
         md += &format!(
-            "| {} | {} | {} | {} | {:.1} | {:.1} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} | {} | {:.2} | {:.2} | {} |\n",
+            "| {} | {} | {} | {} | {:.1} | {:.1} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} | {} | {} | {} | {} |\n",
             r.dir
                 .file_name()
                 .map(|n| n.to_string_lossy().into_owned())
@@ -487,8 +497,8 @@ fn per_run_markdown(runs: &[Evaluated]) -> String {
             num("success_d4rl"),
             num("d4rl_score"),
             t.rounds,
-            t.peak_success,
-            t.last_success,
+            round(t.peak_success),
+            round(t.last_success),
             if t.q_past_bound { "yes" } else { "no" },
         );
     }
