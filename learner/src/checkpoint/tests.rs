@@ -163,6 +163,49 @@ fn a_failed_write_is_a_clear_error_and_leaves_the_earlier_checkpoints() {
     assert!(!leftover, "the partial folder was removed");
 }
 
+/// A run folder made read-only: a tmpfs remounted read-only where the test may
+/// mount (root, whom file permissions do not stop); elsewhere a folder without
+/// write permission. The write fails naming the folder, and the checkpoint
+/// already there still loads.
+#[test]
+fn a_read_only_run_folder_is_a_clear_error_and_keeps_its_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let folder = dir.path().join("run");
+    std::fs::create_dir(&folder).unwrap();
+    let mount = |args: &[&str]| {
+        std::process::Command::new("mount")
+            .args(args)
+            .arg(&folder)
+            .output()
+            .is_ok_and(|o| o.status.success())
+    };
+    let mounted = mount(&["-t", "tmpfs", "-o", "size=4m", "tmpfs"]);
+    let (sac, replay) = (algo(), Replay::new(8, 2));
+    save(&folder, &sac, &replay, &state(100)).unwrap();
+    let read_only = if mounted {
+        mount(&["-o", "remount,ro"])
+    } else {
+        let mut perms = std::fs::metadata(&folder).unwrap().permissions();
+        perms.set_readonly(true);
+        std::fs::set_permissions(&folder, perms).is_ok()
+    };
+    eprintln!("tmpfs: {mounted}, made read-only: {read_only}");
+    let result = save(&folder, &sac, &replay, &state(200));
+    let loaded = load(&folder).map(|s| s.state.counters.macro_decisions);
+    if mounted {
+        let _ = std::process::Command::new("umount").arg(&folder).status();
+    } else {
+        let mut perms = std::fs::metadata(&folder).unwrap().permissions();
+        #[allow(clippy::permissions_set_readonly_false)]
+        perms.set_readonly(false);
+        let _ = std::fs::set_permissions(&folder, perms);
+    }
+    assert!(read_only, "could not make the folder read-only");
+    let err = result.unwrap_err().to_string();
+    assert!(err.contains(&folder.display().to_string()), "{err}");
+    assert_eq!(loaded.unwrap(), 100, "the earlier checkpoint still loads");
+}
+
 /// What the property tests below found: a counter of several values and
 /// replay fields of different lengths panicked; each is refused by name now.
 #[test]
