@@ -330,7 +330,7 @@ fn check_demos(explicit: Option<&Path>) -> Check {
         Status::Warn,
         detail,
         format!(
-            "get <task>-v0_demos.pickle from hand_dapg (dapg/demonstrations/) or D4RL's <task>-human-v1.hdf5 and put it in {}, or set HIMAQ_DEMOS",
+            "record expert demonstrations with `himaq demos record --task <task>` (DAPG's shipped policies), or get <task>-v0_demos.pickle from hand_dapg (dapg/demonstrations/) or D4RL's <task>-human-v1.hdf5 and put it in {}, or set HIMAQ_DEMOS",
             demos::default_dir().display()
         ),
     )
