@@ -192,12 +192,7 @@ finish_libtorch() {
   echo "$LIBTORCH_VERSION" >"$out/torch/build-version"
   echo "$route" >"$out/torch/ROUTE"
   rm -rf "$dest"
-  mkdir -p "$(dirname "$dest")"
-  if [ "$route" = cpu ]; then
-    mkdir -p "$dest" && mv "$out/torch" "$dest/torch"
-  else
-    mv "$out" "$dest"
-  fi
+  mv "$out" "$dest"
 }
 
 # Points libtorch at the chosen route. A switch touches the route's ROUTE file,

@@ -12,7 +12,6 @@ use anyhow::Context;
 use himaq_common::config::TrainConfig;
 use himaq_common::{demos, torch_runtime};
 use himaq_learner::algos::bc;
-use tch::Tensor;
 
 pub fn train(cfg: &TrainConfig, dir: &Path) -> anyhow::Result<ExitCode> {
     let task = cfg.run.task;
@@ -69,13 +68,8 @@ pub fn train(cfg: &TrainConfig, dir: &Path) -> anyhow::Result<ExitCode> {
     let checkpoints = dir.join("checkpoints");
     std::fs::create_dir_all(&checkpoints)?;
     let path = checkpoints.join("policy.safetensors");
-    let variables: Vec<(String, Tensor)> = policy
-        .vs
-        .variables()
-        .into_iter()
-        .map(|(name, t)| (name, t.to_device(tch::Device::Cpu)))
-        .collect();
-    Tensor::write_safetensors(&variables, &path)
+    policy
+        .save(&path)
         .with_context(|| format!("writing {}", path.display()))?;
     tracing::info!(
         "policy in {} ({:.1} s)",

@@ -376,7 +376,7 @@ pub fn load(checkpoints: &Path) -> Result<Saved, CheckpointError> {
 
 /// Tensors moved to host memory, where the file writer reads them: a learner
 /// on a GPU writes the same files as one on the CPU, which either loads.
-fn on_host(tensors: Vec<(String, Tensor)>) -> Vec<(String, Tensor)> {
+pub(crate) fn on_host(tensors: Vec<(String, Tensor)>) -> Vec<(String, Tensor)> {
     tensors
         .into_iter()
         .map(|(name, t)| (name, t.to_device(tch::Device::Cpu)))

@@ -180,8 +180,7 @@ impl Adam {
                 .get(&key)
                 .ok_or_else(|| TchError::FileFormat(format!("checkpoint lacks {key}")))
         };
-        let steps = format!("{prefix}.steps");
-        self.steps = crate::algos::scalar_i64(get(steps.clone())?, &steps)?;
+        self.steps = crate::algos::counter(saved, &format!("{prefix}.steps"))?;
         for (i, (name, p)) in self.params.iter().enumerate() {
             for (moments, tag) in [
                 (&mut self.first_moment, "m"),

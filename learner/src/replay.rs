@@ -153,6 +153,12 @@ impl Replay {
     }
 
     pub fn push_row(&mut self, row: Row<'_>) {
+        // Checked once here (and in `load_state`), not each time a batch is drawn.
+        assert!(
+            (0..MAX_CODE_IN_F32).contains(&row.code),
+            "code {} is not a codebook index",
+            row.code
+        );
         let (i, d) = (self.next, self.obs_dim);
         self.states[i * d..(i + 1) * d].copy_from_slice(row.state);
         self.next_states[i * d..(i + 1) * d].copy_from_slice(row.next_state);
@@ -209,14 +215,7 @@ impl Replay {
                 .for_each(|&i| out.extend_from_slice(&self.next_states[i * d..(i + 1) * d])),
             Field::Rewards => out.extend(indices.iter().map(|&i| self.rewards[i])),
             Field::Terminals => out.extend(indices.iter().map(|&i| self.terminals[i])),
-            Field::Codes => out.extend(indices.iter().map(|&i| {
-                let code = self.codes[i];
-                assert!(
-                    (0..MAX_CODE_IN_F32).contains(&code),
-                    "code {code} in replay"
-                );
-                code as f32
-            })),
+            Field::Codes => out.extend(indices.iter().map(|&i| self.codes[i] as f32)),
         }
     }
 

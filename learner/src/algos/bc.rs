@@ -39,7 +39,13 @@ impl BcPolicy {
         }
     }
 
-    /// A policy written by [`train`]'s caller (`VarStore::save`).
+    /// Writes the policy's variables (from host memory, whatever the device).
+    pub fn save(&self, path: &std::path::Path) -> Result<(), TchError> {
+        let variables = crate::checkpoint::on_host(self.vs.variables().into_iter().collect());
+        Tensor::write_safetensors(&variables, path)
+    }
+
+    /// A policy written by [`BcPolicy::save`].
     pub fn load(
         path: &std::path::Path,
         obs_dim: usize,
@@ -225,7 +231,7 @@ mod tests {
         let policy = BcPolicy::new(3, 2, 16, Device::Cpu);
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("policy.safetensors");
-        policy.vs.save(&path).unwrap();
+        policy.save(&path).unwrap();
         let loaded = BcPolicy::load(&path, 3, 2, 16).unwrap();
         assert_eq!(policy.act(&[0.1, 0.2, 0.3]), loaded.act(&[0.1, 0.2, 0.3]));
         assert!(

@@ -90,11 +90,6 @@ pub(crate) fn counter(saved: &HashMap<String, Tensor>, key: &str) -> Result<i64,
     let t = saved
         .get(key)
         .ok_or_else(|| TchError::FileFormat(format!("checkpoint lacks {key}")))?;
-    scalar_i64(t, key)
-}
-
-/// The one value of a saved scalar, refused by name when it is not one value.
-pub(crate) fn scalar_i64(t: &Tensor, key: &str) -> Result<i64, TchError> {
     if t.numel() != 1 {
         return Err(TchError::Shape(format!(
             "{key}: saved {:?}, a counter is one value",
