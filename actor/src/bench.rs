@@ -127,7 +127,7 @@ pub fn macro_action_rate(
     let env = AdroitEnv::new(task, assets)?;
     let codes = codebook.shape.policy_codes();
     let policy = himaq_common::policy::PolicyNet::new(task.obs_dim(), codes, 16, tch::Device::Cpu);
-    let mut actor = MacroActor::new(0, 0, env, codebook, policy);
+    let mut actor = MacroActor::new(0, 0, env, Some(codebook), policy);
     let mut best = 0.0f64;
     for _ in 0..repeats {
         let (start, before) = (Instant::now(), actor.env_steps);

@@ -1,6 +1,8 @@
 //! One actor's acting: pick a code with the local policy, decode it with the
 //! frozen codebook into H primitive actions, execute them (stopping early when
-//! the episode ends), and return the macro transition.
+//! the episode ends), and return the macro transition. Without a codebook (the
+//! agents over primitive actions) a decision is one primitive action, a
+//! transition of horizon 1.
 
 use himaq_common::codebook::MacroVqVae;
 use himaq_common::messages::{EpisodeId, EpisodeSummary, Transition, TransitionFlags};
@@ -17,7 +19,8 @@ pub struct MacroActor {
     pub actor_id: u32,
     run_seed: u64,
     pub env: AdroitEnv,
-    codebook: MacroVqVae,
+    /// None for a policy over primitive actions.
+    codebook: Option<MacroVqVae>,
     pub policy: PolicyNet,
     pub policy_version: u64,
     rng: ChaCha8Rng,
@@ -44,7 +47,7 @@ impl MacroActor {
         actor_id: u32,
         run_seed: u64,
         env: AdroitEnv,
-        codebook: MacroVqVae,
+        codebook: Option<MacroVqVae>,
         policy: PolicyNet,
     ) -> Self {
         let mut actor = Self {
@@ -90,24 +93,49 @@ impl MacroActor {
     /// One deterministic evaluation episode on `env` (not the training env, whose
     /// episode goes on afterwards untouched), with this actor's current policy.
     pub fn evaluate(&mut self, env: &mut AdroitEnv, seed: u64) -> Result<Rollout, EnvError> {
-        rollout::rollout(env, &self.codebook, &self.policy, seed, true, &mut self.rng)
+        rollout::rollout(
+            env,
+            self.codebook.as_ref(),
+            &self.policy,
+            seed,
+            true,
+            &mut self.rng,
+        )
     }
 
+    /// The codes the policy chooses among (0 over primitive actions).
     pub fn codes(&self) -> usize {
-        self.codebook.shape.policy_codes()
+        self.codebook
+            .as_ref()
+            .map_or(0, |codebook| codebook.shape.policy_codes())
     }
 
-    /// One macro decision. `random_code` picks uniformly (warm-up); otherwise the
-    /// policy samples, or takes its argmax when `deterministic`.
-    pub fn step(&mut self, random_code: bool, deterministic: bool) -> Result<MacroStep, EnvError> {
+    /// One macro decision. `random` picks uniformly (the warm-up: a code, or a
+    /// primitive action in [-1, 1]); otherwise the policy samples, or takes its
+    /// argmax (its mean) when `deterministic`.
+    pub fn step(&mut self, random: bool, deterministic: bool) -> Result<MacroStep, EnvError> {
         let state = self.env.observation().to_vec();
-        let code = if random_code {
-            self.rng.gen_range(0..self.codes())
-        } else {
-            self.policy.choose(&state, deterministic, &mut self.rng)
+        let act_dim = self.env.task().act_dim();
+        let (code, macro_actions) = match (&self.codebook, random) {
+            (Some(codebook), true) => {
+                let code = self.rng.gen_range(0..self.codes());
+                (code, decode_macro(codebook, &state, code))
+            }
+            (None, true) => (
+                0,
+                (0..act_dim)
+                    .map(|_| self.rng.gen_range(-1.0..=1.0))
+                    .collect(),
+            ),
+            (codebook, false) => rollout::decide(
+                codebook.as_ref(),
+                &self.policy,
+                &state,
+                deterministic,
+                &mut self.rng,
+            ),
         };
-        let (horizon, act_dim) = (self.codebook.shape.horizon, self.codebook.shape.act_dim);
-        let macro_actions = decode_macro(&self.codebook, &state, code);
+        let horizon = macro_actions.len() / act_dim;
 
         let mut actions = vec![0f32; horizon * act_dim];
         let (mut reward, mut executed, mut end) = (0.0, 0, None);

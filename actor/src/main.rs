@@ -55,11 +55,22 @@ fn main() -> anyhow::Result<()> {
 
 fn run(args: &Args, cfg: &TrainConfig, stop: &Arc<AtomicBool>) -> anyhow::Result<()> {
     let started = std::time::Instant::now();
-    let codebook = MacroVqVae::load_for_training(cfg, Device::Cpu)?;
     let task = cfg.run.task;
     let env = AdroitEnv::new(task, &assets::locate(cfg.data.assets.as_deref())?)?;
-    let codes = codebook.shape.policy_codes();
-    let policy = PolicyNet::new(task.obs_dim(), codes, cfg.train.hidden_dim, Device::Cpu);
+    let hidden = cfg.train.hidden_dim;
+    let (codebook, policy) = if cfg.acts_with_primitive_actions() {
+        let policy = PolicyNet::tanh_gaussian(task.obs_dim(), task.act_dim(), hidden, Device::Cpu);
+        (None, policy)
+    } else {
+        let codebook = MacroVqVae::load_for_training(cfg, Device::Cpu)?;
+        let codes = codebook.shape.policy_codes();
+        let policy = PolicyNet::new(task.obs_dim(), codes, hidden, Device::Cpu);
+        (Some(codebook), policy)
+    };
+    let what = match codebook {
+        Some(_) => format!("{} codes", policy.codes),
+        None => format!("{}-dimensional primitive actions", task.act_dim()),
+    };
     let shape = RunShape::for_run(cfg)?;
     let mut actor = MacroActor::new(args.actor_id, cfg.run.seed, env, codebook, policy);
     actor.start_generation(args.generation);
@@ -74,7 +85,7 @@ fn run(args: &Args, cfg: &TrainConfig, stop: &Arc<AtomicBool>) -> anyhow::Result
     tracing::info!(
         actor = args.actor_id,
         generation = args.generation,
-        "acting on {task} with {codes} codes"
+        "acting on {task} with {what}"
     );
 
     let (mut paused, mut evaluate_left, mut evaluated) = (false, 0u64, 0u64);

@@ -1,7 +1,8 @@
 //! Whole evaluation episodes: reset with a seed, let the policy pick codes
 //! (argmax when deterministic), decode each into H primitive actions, execute
 //! them, and keep the state and action sequences that the human-likeness metrics
-//! compare with the demonstrations.
+//! compare with the demonstrations. A policy over primitive actions (no
+//! codebook) gives one action per decision (its tanh mean when deterministic).
 
 use himaq_common::codebook::MacroVqVae;
 use himaq_common::messages::EpisodeSummary;
@@ -10,6 +11,25 @@ use rand::Rng;
 use tch::{Kind, Tensor};
 
 use crate::env::{AdroitEnv, EnvError, EpisodeEnd};
+
+/// The primitive actions of one decision at `state`: the H a code chosen by
+/// `policy` decodes into (H x act_dim, row-major) with a codebook, else the one
+/// the Gaussian policy gives; and the code (0 without a codebook).
+pub fn decide(
+    codebook: Option<&MacroVqVae>,
+    policy: &PolicyNet,
+    state: &[f64],
+    deterministic: bool,
+    rng: &mut impl Rng,
+) -> (usize, Vec<f64>) {
+    match codebook {
+        Some(codebook) => {
+            let code = policy.choose(state, deterministic, rng);
+            (code, decode_macro(codebook, state, code))
+        }
+        None => (0, policy.act(state, deterministic, rng)),
+    }
+}
 
 /// The H primitive actions (H x act_dim, row-major) a code decodes into at `state`.
 pub fn decode_macro(codebook: &MacroVqVae, state: &[f64], code: usize) -> Vec<f64> {
@@ -28,6 +48,7 @@ pub struct Rollout {
     /// The primitive actions as decoded (the env clips them to [-1, 1]); the
     /// demos record their actions unclipped too, and MAQ compares these.
     pub actions: Vec<Vec<f64>>,
+    /// Each decision's code (0 for a decision of a policy over primitive actions).
     pub codes: Vec<usize>,
     pub episode_return: f64,
     pub goal_steps: usize,
@@ -58,14 +79,14 @@ impl Rollout {
 /// Runs one episode from `reset(seed)` to its end.
 pub fn rollout(
     env: &mut AdroitEnv,
-    codebook: &MacroVqVae,
+    codebook: Option<&MacroVqVae>,
     policy: &PolicyNet,
     seed: u64,
     deterministic: bool,
     rng: &mut impl Rng,
 ) -> Result<Rollout, EnvError> {
     env.reset(Some(seed));
-    let act_dim = codebook.shape.act_dim;
+    let act_dim = env.task().act_dim();
     let mut out = Rollout {
         states: Vec::new(),
         actions: Vec::new(),
@@ -78,9 +99,9 @@ pub fn rollout(
     };
     'episode: loop {
         let state = env.observation().to_vec();
-        let code = policy.choose(&state, deterministic, rng);
+        let (code, actions) = decide(codebook, policy, &state, deterministic, rng);
         out.codes.push(code);
-        for action in decode_macro(codebook, &state, code).chunks_exact(act_dim) {
+        for action in actions.chunks_exact(act_dim) {
             out.states.push(env.observation().to_vec());
             out.actions.push(action.to_vec());
             let step = env.step(action)?;

@@ -1,5 +1,14 @@
-//! The policy over codes: an MLP obs -> 256 -> 256 -> codes logits (MAQ's actor),
-//! in f32, whose parameters travel as one flat slice (learner -> actors).
+//! The policy the actors act with, an MLP obs -> 256 -> 256 -> head in f32 whose
+//! parameters travel as one flat slice (learner -> actors). Its head is either
+//! logits over codes (MAQ's actor) or, for the agents over primitive actions, a
+//! tanh-squashed Gaussian (reference RLPD's `TanhNormal`, SAC's actor):
+//!
+//!   [mu, log_sigma] = MLP(s),  log_sigma clipped to [-20, 2],
+//!   u = mu + sigma * eps (eps ~ N(0, I)),  a = tanh(u),
+//!   log pi(a|s) = sum_j [log N(u_j; mu_j, sigma_j) - log(1 - tanh(u_j)^2)],
+//!
+//! the last term computed as 2 (ln 2 - u - softplus(-2u)), which stays finite
+//! where tanh saturates.
 
 use rand::Rng;
 use tch::nn::{self, Module};
@@ -7,25 +16,73 @@ use tch::{Device, Kind, Tensor};
 
 use crate::nets::mlp;
 
+/// Reference RLPD's clip of the Gaussian head's log standard deviation
+/// (`rlpd/distributions/tanh_normal.py`, `Normal`).
+pub const LOG_STD_MIN: f64 = -20.0;
+pub const LOG_STD_MAX: f64 = 2.0;
+
+/// What the policy's last layer gives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PolicyHead {
+    /// Logits over this many codes.
+    Codes(usize),
+    /// Mean and log standard deviation of a tanh-squashed Gaussian over this
+    /// many primitive action dimensions.
+    TanhGaussian(usize),
+}
+
+impl PolicyHead {
+    fn outputs(self) -> usize {
+        match self {
+            PolicyHead::Codes(codes) => codes,
+            PolicyHead::TanhGaussian(act_dim) => 2 * act_dim,
+        }
+    }
+}
+
 pub struct PolicyNet {
     pub vs: nn::VarStore,
     net: nn::Sequential,
+    pub head: PolicyHead,
+    /// The codes it chooses among (0 for a Gaussian head).
     pub codes: usize,
     pub obs_dim: usize,
     pub hidden: usize,
 }
 
 impl PolicyNet {
+    /// A policy over `codes` codes.
     pub fn new(obs_dim: usize, codes: usize, hidden: usize, device: Device) -> Self {
+        Self::with_head(obs_dim, PolicyHead::Codes(codes), hidden, device)
+    }
+
+    /// A tanh-Gaussian policy over `act_dim` primitive action dimensions.
+    pub fn tanh_gaussian(obs_dim: usize, act_dim: usize, hidden: usize, device: Device) -> Self {
+        Self::with_head(obs_dim, PolicyHead::TanhGaussian(act_dim), hidden, device)
+    }
+
+    pub fn with_head(obs_dim: usize, head: PolicyHead, hidden: usize, device: Device) -> Self {
         let vs = nn::VarStore::new(device);
-        let root = vs.root();
-        let net = mlp(root, obs_dim, hidden, codes, false);
+        let net = mlp(vs.root(), obs_dim, hidden, head.outputs(), false);
+        let codes = match head {
+            PolicyHead::Codes(codes) => codes,
+            PolicyHead::TanhGaussian(_) => 0,
+        };
         Self {
             vs,
             net,
+            head,
             codes,
             obs_dim,
             hidden,
+        }
+    }
+
+    /// Primitive action dimensions of a Gaussian head (0 for a head over codes).
+    pub fn act_dim(&self) -> usize {
+        match self.head {
+            PolicyHead::Codes(_) => 0,
+            PolicyHead::TanhGaussian(act_dim) => act_dim,
         }
     }
 
@@ -80,6 +137,59 @@ impl PolicyNet {
         self.net.forward(obs)
     }
 
+    /// The Gaussian head's mean and clipped log standard deviation (B x act_dim each).
+    pub fn mean_and_log_std(&self, obs: &Tensor) -> (Tensor, Tensor) {
+        let out = self.net.forward(obs);
+        let act_dim = self.act_dim() as i64;
+        assert!(act_dim > 0, "a policy over codes has no Gaussian head");
+        let mean = out.narrow(1, 0, act_dim);
+        let log_std = out
+            .narrow(1, act_dim, act_dim)
+            .clamp(LOG_STD_MIN, LOG_STD_MAX);
+        (mean, log_std)
+    }
+
+    /// Reparameterised actions a = tanh(mu + sigma * noise) and their log
+    /// probabilities (B), differentiable in the policy's parameters; `noise` is
+    /// standard normal, B x act_dim (see [`standard_normal`]).
+    pub fn sample_with_log_prob(&self, obs: &Tensor, noise: &Tensor) -> (Tensor, Tensor) {
+        let (mean, log_std) = self.mean_and_log_std(obs);
+        let u = &mean + log_std.exp() * noise;
+        let gaussian = (noise.square() * -0.5 - &log_std - 0.5 * (2.0 * std::f64::consts::PI).ln())
+            .sum_dim_intlist(1, false, Kind::Float);
+        let squash = ((&u * -2.0).softplus() + &u - std::f64::consts::LN_2) * 2.0;
+        let log_prob = gaussian + squash.sum_dim_intlist(1, false, Kind::Float);
+        (u.tanh(), log_prob)
+    }
+
+    /// A primitive action for one observation: tanh(mean) when `deterministic`
+    /// (how reference RLPD and SAC evaluate), else a draw with `rng`.
+    pub fn act(&self, obs: &[f64], deterministic: bool, rng: &mut impl Rng) -> Vec<f64> {
+        let x = Tensor::from_slice(obs)
+            .to_kind(Kind::Float)
+            .unsqueeze(0)
+            .to(self.vs.device());
+        let (mean, log_std) = tch::no_grad(|| self.mean_and_log_std(&x));
+        let to_vec = |t: Tensor| {
+            Vec::<f64>::try_from(
+                t.squeeze_dim(0)
+                    .to_kind(Kind::Double)
+                    .to_device(Device::Cpu),
+            )
+            .expect("a row of actions")
+        };
+        let (mean, log_std) = (to_vec(mean), to_vec(log_std));
+        if deterministic {
+            return mean.iter().map(|m| m.tanh()).collect();
+        }
+        let noise = standard_normals(rng, mean.len());
+        mean.iter()
+            .zip(&log_std)
+            .zip(noise)
+            .map(|((m, s), e)| (m + s.exp() * f64::from(e)).tanh())
+            .collect()
+    }
+
     /// A code for one observation: argmax when `deterministic`, else sampled from
     /// the softmax with `rng` (so actors' choices follow their own seeds).
     pub fn choose(&self, obs: &[f64], deterministic: bool, rng: &mut impl Rng) -> usize {
@@ -117,6 +227,29 @@ impl PolicyNet {
     }
 }
 
+/// `n` independent standard normal draws from `rng` (Box-Muller), so that the
+/// learner's and actors' noise follows their checkpointed seeds.
+pub fn standard_normals(rng: &mut impl Rng, n: usize) -> Vec<f32> {
+    let mut out = Vec::with_capacity(n + 1);
+    while out.len() < n {
+        let u1: f64 = 1.0 - rng.gen::<f64>(); // in (0, 1]
+        let u2: f64 = rng.gen();
+        let r = (-2.0 * u1.ln()).sqrt();
+        let angle = 2.0 * std::f64::consts::PI * u2;
+        out.push((r * angle.cos()) as f32);
+        out.push((r * angle.sin()) as f32);
+    }
+    out.truncate(n);
+    out
+}
+
+/// A rows x cols tensor of standard normal draws from `rng`, on `device`.
+pub fn standard_normal(rng: &mut impl Rng, rows: usize, cols: usize, device: Device) -> Tensor {
+    Tensor::from_slice(&standard_normals(rng, rows * cols))
+        .view([rows as i64, cols as i64])
+        .to(device)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -138,5 +271,48 @@ mod tests {
             b.choose(&obs, true, &mut rng)
         );
         assert!(b.load_flat(&flat[1..]).is_err());
+    }
+
+    #[test]
+    fn the_tanh_gaussian_log_probability_is_the_change_of_variables() {
+        let policy = PolicyNet::tanh_gaussian(5, 3, 16, Device::Cpu);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let obs = standard_normal(&mut rng, 4, 5, Device::Cpu);
+        let noise = standard_normal(&mut rng, 4, 3, Device::Cpu);
+        let (actions, log_prob) = policy.sample_with_log_prob(&obs, &noise);
+        let (mean, log_std) = policy.mean_and_log_std(&obs);
+        // The same density the naive way: N(u) / prod(1 - tanh(u)^2).
+        let u = &mean + log_std.exp() * &noise;
+        let std = log_std.exp();
+        let z = (&u - &mean) / &std;
+        let density = (z.square() * -0.5).exp() / (&std * (2.0 * std::f64::consts::PI).sqrt());
+        let jacobian = u.tanh().square().neg() + 1.0;
+        let naive = (density.log() - jacobian.log()).sum_dim_intlist(1, false, Kind::Float);
+        let diff = (&log_prob - &naive).abs().max().double_value(&[]);
+        assert!(diff < 1e-4, "log-probabilities differ by {diff}");
+        assert!(actions.abs().max().double_value(&[]) < 1.0);
+        assert_eq!(log_prob.size(), [4]);
+    }
+
+    #[test]
+    fn gaussian_actions_are_in_range_and_the_mean_when_deterministic() {
+        let policy = PolicyNet::tanh_gaussian(4, 2, 8, Device::Cpu);
+        assert_eq!(policy.act_dim(), 2);
+        assert_eq!(policy.codes, 0);
+        assert_eq!(policy.param_count(), 4 * 8 + 8 + 8 * 8 + 8 + 8 * 4 + 4);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        let obs = [0.1, -0.2, 0.3, 0.0];
+        let a = policy.act(&obs, true, &mut rng);
+        assert_eq!(a, policy.act(&obs, true, &mut rng));
+        let sampled = policy.act(&obs, false, &mut rng);
+        assert_ne!(a, sampled);
+        assert!(sampled.iter().all(|v| v.abs() < 1.0));
+        let draws = standard_normals(&mut rng, 20_000);
+        let mean = draws.iter().map(|&v| f64::from(v)).sum::<f64>() / 20_000.0;
+        let var = draws.iter().map(|&v| f64::from(v).powi(2)).sum::<f64>() / 20_000.0;
+        assert!(
+            mean.abs() < 0.03 && (var - 1.0).abs() < 0.05,
+            "{mean} {var}"
+        );
     }
 }

@@ -19,7 +19,7 @@ use iceoryx2::prelude::*;
 use crate::codebook::{pretrained_run, CodebookMeta, PretrainedError};
 use crate::config::TrainConfig;
 use crate::messages::{Control, DecodeError, EpisodeSummary, Heartbeat, Transition, Weights};
-use crate::policy::PolicyNet;
+use crate::policy::{PolicyHead, PolicyNet};
 
 pub type IpcNode = Node<ipc::Service>;
 
@@ -73,24 +73,27 @@ pub struct RunShape {
 
 impl RunShape {
     /// The shape of `cfg`'s run: its task's dimensions, the horizon and code count
-    /// of the codebooks it was pretrained with, and its policy's size. Every
+    /// of the codebooks it was pretrained with (a horizon of 1 and a Gaussian
+    /// head for agents over primitive actions), and its policy's size. Every
     /// process of a run computes it the same way from the run's config.toml.
     pub fn for_run(cfg: &TrainConfig) -> Result<Self, PretrainedError> {
-        let meta = CodebookMeta::read(&pretrained_run(cfg)?.join("checkpoints"))?;
         let task = cfg.run.task;
-        let mut codebook = meta.shape();
-        codebook.policy_over = cfg.train.policy_over;
-        let policy_params = PolicyNet::new(
-            task.obs_dim(),
-            codebook.policy_codes(),
-            cfg.train.hidden_dim,
-            tch::Device::Cpu,
-        )
-        .param_count();
+        let hidden = cfg.train.hidden_dim;
+        let (horizon, head) = if cfg.acts_with_primitive_actions() {
+            // One env step per decision, no codebook.
+            (1, PolicyHead::TanhGaussian(task.act_dim()))
+        } else {
+            let meta = CodebookMeta::read(&pretrained_run(cfg)?.join("checkpoints"))?;
+            let mut codebook = meta.shape();
+            codebook.policy_over = cfg.train.policy_over;
+            (codebook.horizon, PolicyHead::Codes(codebook.policy_codes()))
+        };
+        let policy_params =
+            PolicyNet::with_head(task.obs_dim(), head, hidden, tch::Device::Cpu).param_count();
         Ok(Self {
             actors: cfg.runtime.actors,
             obs_dim: task.obs_dim(),
-            horizon: codebook.horizon,
+            horizon,
             act_dim: task.act_dim(),
             policy_params,
         })

@@ -11,8 +11,8 @@ use himaq_common::config::{CodebookSection, DeviceChoice, Precision};
 use himaq_common::{reference, Task};
 use himaq_learner::bench as codebook_bench;
 use himaq_learner::update_bench::{
-    adam_steps_with_subnormals, updates_per_second, SubnormalBenchRow, UpdateBenchRow, UpdateSetup,
-    Variant,
+    adam_steps_with_subnormals, updates_per_second, SubnormalBenchRow, UpdateBenchRow, UpdateDims,
+    UpdateSetup, Variant,
 };
 use tch::Device;
 
@@ -39,9 +39,12 @@ fn learner(args: &BenchLearnerArgs) -> anyhow::Result<ExitCode> {
     himaq_common::torch_runtime::keep_freed_memory();
     himaq_common::torch_runtime::set_flush_denormals(true);
     let shape = UpdateShape {
-        obs_dim: Task::Door.obs_dim(),
-        codes: 64,
-        hidden: 256,
+        dims: UpdateDims {
+            obs_dim: Task::Door.obs_dim(),
+            codes: 64,
+            act_dim: Task::Door.act_dim(),
+            hidden: 256,
+        },
         seconds: args.seconds,
     };
     let card = match DeviceChoice::from(args.device) {
@@ -51,8 +54,8 @@ fn learner(args: &BenchLearnerArgs) -> anyhow::Result<ExitCode> {
     };
     if !args.json {
         println!(
-            "updates per second, {} states, {} codes, hidden {}, {} threads, {} s each",
-            shape.obs_dim, shape.codes, shape.hidden, args.threads, args.seconds
+            "updates per second, {} states, {} codes ({}-dim primitive actions), hidden {}, {} threads, {} s each",
+            shape.dims.obs_dim, shape.dims.codes, shape.dims.act_dim, shape.dims.hidden, args.threads, args.seconds
         );
     }
     let rows = match card {
@@ -78,22 +81,13 @@ fn learner(args: &BenchLearnerArgs) -> anyhow::Result<ExitCode> {
 
 /// The network sizes and time of each `himaq bench learner` row.
 struct UpdateShape {
-    obs_dim: usize,
-    codes: usize,
-    hidden: usize,
+    dims: UpdateDims,
     seconds: f64,
 }
 
 impl UpdateShape {
     fn time(&self, variant: Variant, setup: UpdateSetup) -> UpdateBenchRow {
-        updates_per_second(
-            variant,
-            setup,
-            self.obs_dim,
-            self.codes,
-            self.hidden,
-            self.seconds,
-        )
+        updates_per_second(variant, setup, self.dims, self.seconds)
     }
 }
 
@@ -121,6 +115,9 @@ fn updates_cpu_variants(shape: &UpdateShape, json: bool) -> Vec<UpdateBenchRow> 
             (false, true, "serial, fused"),
             (true, true, "parallel, fused"),
         ] {
+            if !variant.has_update_switches() && (parallel || !fused) {
+                continue; // it runs serially with the fused optimizer only
+            }
             let setup = UpdateSetup {
                 parallel,
                 fused,

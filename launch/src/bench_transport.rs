@@ -57,7 +57,7 @@ fn make_actor(actor_id: u32) -> anyhow::Result<MacroActor> {
         Device::Cpu,
     );
     let env = AdroitEnv::new(task, &assets::locate(None)?)?;
-    Ok(MacroActor::new(actor_id, 1, env, codebook, policy))
+    Ok(MacroActor::new(actor_id, 1, env, Some(codebook), policy))
 }
 
 fn shape() -> RunShape {

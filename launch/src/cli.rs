@@ -58,7 +58,7 @@ pub enum Command {
     Demos(DemosCommand),
     /// The main job: online RL over the codebook's codes with actor processes and a learner.
     #[command(
-        after_help = "Examples:\n  himaq train                                   # HiMAQ+RLPD on door, one actor per core\n  himaq train --actors 2 --steps 20000 --pretrained runs/door-pretrain-l2-s1-...\n  himaq train --algo iql --levels 2 --seed 10\n  himaq train --resume runs/door-rlpd-l2-s1-...   # continue a stopped run\n  himaq train --from-offline runs/door-iql-l2-s1-... --set iql.temperature=1\n  himaq train --protocol ours                   # this project's semantics, not MAQ's code's\n  himaq train --set train.time_limit=bootstrap  # the paper protocol with one row switched\n\nCtrl-C stops the actors, lets the learner checkpoint, and exits 0; --resume goes on from there."
+        after_help = "Examples:\n  himaq train                                   # HiMAQ+RLPD on door, one actor per core\n  himaq train --actors 2 --steps 20000 --pretrained runs/door-pretrain-l2-s1-...\n  himaq train --algo iql --levels 2 --seed 10\n  himaq train --algo rlpd --actions primitive --set primitive_rlpd.updates_per_step=1  # RLPD on primitive actions\n  himaq train --resume runs/door-rlpd-l2-s1-...   # continue a stopped run\n  himaq train --from-offline runs/door-iql-l2-s1-... --set iql.temperature=1\n  himaq train --protocol ours                   # this project's semantics, not MAQ's code's\n  himaq train --set train.time_limit=bootstrap  # the paper protocol with one row switched\n\nCtrl-C stops the actors, lets the learner checkpoint, and exits 0; --resume goes on from there."
     )]
     Train(TrainArgs),
     /// Send a control command to the actors of a live run.
@@ -232,9 +232,16 @@ pub enum ControlVerb {
 pub struct TrainArgs {
     #[arg(long, value_parser = parse_task)]
     pub task: Option<Task>,
-    /// `rlpd`, `sac` and `iql` act through the codebooks; `bc` clones the train split's primitive actions.
+    /// `rlpd`, `sac` and `iql` act through the codebooks (or, with `--actions
+    /// primitive`, `rlpd` and `sac` act with primitive actions); `bc` clones the
+    /// train split's primitive actions.
     #[arg(long, value_parser = ["rlpd", "sac", "iql", "bc"])]
     pub algo: Option<String>,
+    /// `codes` (HiMAQ, MAQ: the default) or `primitive`: one env step per
+    /// decision from a tanh-Gaussian policy, no codebook (the paper's RLPD and
+    /// SAC rows; sections `[primitive_rlpd]`, `[primitive_sac]`).
+    #[arg(long, value_parser = ["codes", "primitive"])]
+    pub actions: Option<String>,
     #[arg(long, value_parser = clap::value_parser!(u8).range(1..=2))]
     pub levels: Option<u8>,
     /// `paper` (as MAQ's released code does: the default) or `ours` (this
@@ -261,12 +268,12 @@ pub struct TrainArgs {
     /// Continue a stopped run from its checkpoint: same folder, same configuration
     /// (--steps, --actors and --set may change it), no transition, update or
     /// episode counted twice.
-    #[arg(long, conflicts_with_all = ["task", "algo", "levels", "seed", "pretrained", "out", "demos", "protocol", "config"])]
+    #[arg(long, conflicts_with_all = ["task", "algo", "actions", "levels", "seed", "pretrained", "out", "demos", "protocol", "config"])]
     pub resume: Option<PathBuf>,
     /// Start a new run (into --out, or runs/) whose online stage begins from the
     /// offline-stage checkpoint of an IQL run: its configuration, changed by
     /// --steps, --actors and --set, without repeating the offline updates.
-    #[arg(long, conflicts_with_all = ["task", "algo", "levels", "seed", "pretrained", "demos", "resume", "protocol", "config"])]
+    #[arg(long, conflicts_with_all = ["task", "algo", "actions", "levels", "seed", "pretrained", "demos", "resume", "protocol", "config"])]
     pub from_offline: Option<PathBuf>,
     #[command(flatten)]
     pub config: ConfigArgs,
@@ -283,6 +290,7 @@ impl TrainArgs {
         push("run.task", self.task.map(|t| t.to_string()));
         push("train.protocol", self.protocol.clone());
         push("train.algo", self.algo.clone());
+        push("train.actions", self.actions.clone());
         push("codebook.levels", self.levels.map(|l| l.to_string()));
         push("runtime.actors", self.actors.map(|a| a.to_string()));
         push("run.seed", self.seed.map(|s| s.to_string()));

@@ -374,20 +374,25 @@ fn agent_episode(cfg: &TrainConfig, policy_path: &Path, seed: u64) -> anyhow::Re
         return cloned_episode(cfg, policy_path, seed);
     }
     let task = cfg.run.task;
-    let codebook = MacroVqVae::load_for_training(cfg, Device::Cpu)?;
-    let mut policy = PolicyNet::new(
-        task.obs_dim(),
-        codebook.shape.policy_codes(),
-        cfg.train.hidden_dim,
-        Device::Cpu,
-    );
+    let hidden = cfg.train.hidden_dim;
+    let (codebook, mut policy) = if cfg.acts_with_primitive_actions() {
+        let policy = PolicyNet::tanh_gaussian(task.obs_dim(), task.act_dim(), hidden, Device::Cpu);
+        (None, policy)
+    } else {
+        let codebook = MacroVqVae::load_for_training(cfg, Device::Cpu)?;
+        let codes = codebook.shape.policy_codes();
+        (
+            Some(codebook),
+            PolicyNet::new(task.obs_dim(), codes, hidden, Device::Cpu),
+        )
+    };
     policy
         .vs
         .load(policy_path)
         .with_context(|| format!("loading {}", policy_path.display()))?;
     let mut env = AdroitEnv::new(task, &assets::locate(cfg.data.assets.as_deref())?)?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-    let r = rollout::rollout(&mut env, &codebook, &policy, seed, true, &mut rng)?;
+    let r = rollout::rollout(&mut env, codebook.as_ref(), &policy, seed, true, &mut rng)?;
     Ok(Episode {
         episode_return: r.episode_return,
         success_d4rl: r.success_d4rl,

@@ -106,6 +106,9 @@ fn agent_name(cfg: &TrainConfig) -> String {
         // No codebook, no RL: the protocol's switches do not reach it.
         return "BC".to_string();
     }
+    if let Some(primitive) = cfg.primitive_sac_config() {
+        return primitive_agent_name(cfg.train.algo, primitive);
+    }
     let base = if cfg.codebook.levels == 2 {
         "HiMAQ"
     } else {
@@ -131,6 +134,32 @@ fn agent_name(cfg: &TrainConfig) -> String {
         format!("{base}+{algo}")
     } else {
         format!("{base}+{algo} ({})", variant.join(", "))
+    }
+}
+
+/// The paper's names for the agents over primitive actions ("RLPD", "SAC"), with
+/// every key of their section the run set otherwise than the reference does.
+fn primitive_agent_name(
+    algo: config::Algorithm,
+    primitive: &config::ContinuousSacConfig,
+) -> String {
+    let reference = match algo {
+        config::Algorithm::Rlpd => config::ContinuousSacConfig::rlpd(),
+        _ => config::ContinuousSacConfig::sac(),
+    };
+    let table =
+        |c: &config::ContinuousSacConfig| toml::Table::try_from(c).expect("a config serialises");
+    let (ours, theirs) = (table(primitive), table(&reference));
+    let departures: Vec<String> = ours
+        .iter()
+        .filter(|(key, value)| theirs.get(*key) != Some(value))
+        .map(|(key, value)| format!("{key}={value}"))
+        .collect();
+    let name = algo.name().to_uppercase();
+    if departures.is_empty() {
+        name
+    } else {
+        format!("{name} ({})", departures.join(", "))
     }
 }
 
@@ -405,12 +434,14 @@ impl Table {
 /// The published rows (normalised DTW_s, DTW_a, WD_s, WD_a, success) of the
 /// HiMAQ paper's door table for the agents of a report: HiMAQ's own rows and,
 /// as the paper reports them, MAQ's published ones (Guo et al.).
-const PAPER_DOOR_ROWS: [(&str, [f64; 5]); 6] = [
+const PAPER_DOOR_ROWS: [(&str, [f64; 5]); 8] = [
     ("HiMAQ+RLPD", [0.83, 0.93, 0.76, 0.79, 0.96]),
     ("HiMAQ+IQL", [0.87, 0.96, 0.77, 0.82, 0.95]),
     ("HiMAQ+SAC", [0.83, 0.92, 0.75, 0.80, 0.60]),
     ("MAQ+RLPD", [0.76, 0.91, 0.71, 0.76, 0.93]),
     ("RLPD", [-0.06, 0.28, -0.14, 0.10, 0.96]),
+    ("SAC", [-0.39, -0.25, -0.28, -0.15, 0.43]),
+    ("IQL", [0.43, 0.61, 0.48, 0.50, 0.16]),
     ("BC", [0.18, 0.42, 0.32, 0.41, 0.02]),
 ];
 

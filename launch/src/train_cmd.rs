@@ -30,7 +30,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     }
     let name = run_dir::default_name(
         cfg.run.task.name(),
-        cfg.train.algo.name(),
+        &cfg.agent_kind(),
         cfg.codebook.levels,
         cfg.run.seed,
     );

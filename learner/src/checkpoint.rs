@@ -392,9 +392,9 @@ pub fn save_best(
 ) -> Result<(), CheckpointError> {
     let dir = checkpoints.join("best");
     std::fs::create_dir_all(&dir).map_err(io(&dir))?;
-    let mut snapshot = himaq_common::policy::PolicyNet::new(
+    let mut snapshot = himaq_common::policy::PolicyNet::with_head(
         policy.obs_dim,
-        policy.codes,
+        policy.head,
         policy.hidden,
         tch::Device::Cpu,
     );

@@ -13,6 +13,9 @@
 //!   than H are skipped. IQL (`IQL/iql_MAQ_trainer.py`,
 //!   `ReplayBuffer.load_d4rl_dataset`): r_t + ... + r_{t+H-1}, the next window's
 //!   state s_{t+1}, not done, but the very last window: its own state, done.
+//!
+//! The agents over primitive actions need no relabelling: [`primitive_transitions`]
+//! gives them the demos' one-step transitions.
 use himaq_common::codebook::MacroVqVae;
 use himaq_common::config::{Algorithm, HumanTransitions};
 use himaq_common::demos::Demonstration;
@@ -100,6 +103,58 @@ pub fn relabel(
             next_state: &next_states[i * obs_dim..(i + 1) * obs_dim],
             terminal: w.terminals[i],
         });
+    }
+    Ok(replay)
+}
+
+/// The one-step transitions (s_t, a_t, r_t, s_{t+1}, not done) of `episodes`
+/// (indices into `demos`), each demo without its last step (it has no next
+/// observation), for the agents over primitive actions. As MAQ's copy of
+/// reference RLPD reads its offline data (`rlpd/train_finetuning.py`,
+/// `D4RLDataset`): actions clipped to +-(1 - 1e-5), and no step done, since a
+/// demo's end is where the person stopped, not a true terminal.
+pub fn primitive_transitions(
+    demos: &[Demonstration],
+    episodes: &[usize],
+    obs_dim: usize,
+    act_dim: usize,
+) -> Result<Replay, HumanDataError> {
+    let mut rewards = Vec::with_capacity(episodes.len());
+    for &episode in episodes {
+        rewards.push(check_demo(&demos[episode], episode, obs_dim, act_dim)?);
+    }
+    let n: usize = episodes
+        .iter()
+        .map(|&e| demos[e].len().saturating_sub(1))
+        .sum();
+    if n == 0 {
+        return Err(HumanDataError::NoWindows { horizon: 1 });
+    }
+    const LIMIT: f64 = 1.0 - 1e-5;
+    let mut replay = Replay::with_actions(n, obs_dim, act_dim);
+    let to_f32 = |v: &[f64]| -> Vec<f32> { v.iter().map(|&x| x as f32).collect() };
+    for (&episode, demo_rewards) in episodes.iter().zip(&rewards) {
+        let demo = &demos[episode];
+        for t in 0..demo.len().saturating_sub(1) {
+            let (state, next_state) = (
+                to_f32(demo.observations.row(t)),
+                to_f32(demo.observations.row(t + 1)),
+            );
+            let action: Vec<f32> = demo
+                .actions
+                .row(t)
+                .iter()
+                .map(|&a| a.clamp(-LIMIT, LIMIT) as f32)
+                .collect();
+            let row = Row {
+                state: &state,
+                code: 0,
+                reward: demo_rewards[t] as f32,
+                next_state: &next_state,
+                terminal: false,
+            };
+            replay.push_row_with_action(row, &action);
+        }
     }
     Ok(replay)
 }
@@ -358,5 +413,32 @@ mod tests {
         assert!(err.to_string().contains("demo 1 has no rewards"), "{err}");
         let err = relabel(&[demo(3, true)], &[0]).unwrap_err();
         assert!(matches!(err, HumanDataError::NoWindows { horizon: 4 }));
+    }
+
+    #[test]
+    fn primitive_transitions_are_each_demo_step_but_the_last_with_clipped_actions() {
+        let mut big = demo(4, true);
+        big.actions.data[0] = 3.0;
+        let demos = vec![demo(3, true), big];
+        let replay = primitive_transitions(&demos, &[0, 1], 3, 2).unwrap();
+        assert_eq!(replay.len(), 2 + 3);
+        assert_eq!(replay.act_dim(), 2);
+        // Demo 1's first step: reward r_0, next state its row 1, the action clipped.
+        assert_eq!(replay.rewards[2], 0.0);
+        assert_eq!(
+            replay.states[2 * 3..3 * 3],
+            [0.0, 0.01, 0.02].map(|v: f64| v as f32)
+        );
+        assert_eq!(replay.next_states[2 * 3], 0.03);
+        assert_eq!(replay.actions[2 * 2], (1.0 - 1e-5) as f32);
+        assert!(replay.terminals.iter().all(|&d| d == 0.0));
+        assert!(matches!(
+            primitive_transitions(&[demo(3, false)], &[0], 3, 2),
+            Err(HumanDataError::NoRewards { episode: 0 })
+        ));
+        assert!(matches!(
+            primitive_transitions(&demos, &[0], 3, 5),
+            Err(HumanDataError::ActionDims { found: 2, .. })
+        ));
     }
 }

@@ -11,7 +11,9 @@ use himaq_common::config::{Algorithm, TrainConfig};
 use himaq_common::policy::PolicyNet;
 use himaq_common::transport::RunShape;
 use himaq_common::{config, demos, logging};
-use himaq_learner::algos::{self, discrete_sac::DiscreteSac, iql::Iql};
+use himaq_learner::algos::{
+    self, continuous_sac::ContinuousSac, discrete_sac::DiscreteSac, iql::Iql,
+};
 use himaq_learner::replay::Replay;
 use himaq_learner::{human_data, pretrain, runtime};
 
@@ -53,47 +55,16 @@ fn main() -> anyhow::Result<()> {
         signal_hook::flag::register(signal, stop.clone())?;
     }
     let device = himaq_common::torch_runtime::select_device(cfg.run.device)?;
-    let codebook = MacroVqVae::load_for_training(&cfg, device)?;
-    let task = cfg.run.task;
-    // The networks' initial weights follow the run seed (a resumed run loads them).
-    tch::manual_seed(cfg.run.seed as i64);
-    let policy = PolicyNet::new(
-        task.obs_dim(),
-        codebook.shape.policy_codes(),
-        cfg.train.hidden_dim,
-        device,
-    );
-    himaq_common::nets::initialise(&policy.vs, cfg.run.init);
-    let shape = RunShape::for_run(&cfg)?;
-    let human = match cfg.train.algo {
-        Algorithm::Sac => Replay::new(1, task.obs_dim()),
-        Algorithm::Rlpd | Algorithm::Iql => human_transitions(&cfg, &codebook)?,
-        Algorithm::Bc => anyhow::bail!(
+    if cfg.train.algo == Algorithm::Bc {
+        anyhow::bail!(
             "train.algo = \"bc\" trains within `himaq train` itself, not in a learner process"
-        ),
+        );
+    }
+    let (human, mut algo) = match cfg.primitive_sac_config() {
+        Some(primitive) => primitive_agent(&cfg, primitive, device)?,
+        None => agent_over_codes(&cfg, device)?,
     };
-    let mut algo: Box<dyn algos::Algorithm> = match cfg.train.algo {
-        Algorithm::Rlpd => Box::new(
-            DiscreteSac::new(
-                &cfg.sac,
-                cfg.rlpd.human_fraction,
-                cfg.train.gamma,
-                policy,
-                cfg.run.init,
-                device,
-            )
-            .with_parallel(cfg.run.parallel_update),
-        ),
-        Algorithm::Sac => Box::new(
-            DiscreteSac::new(&cfg.sac, 0.0, cfg.train.gamma, policy, cfg.run.init, device)
-                .with_parallel(cfg.run.parallel_update),
-        ),
-        Algorithm::Iql => Box::new(
-            Iql::new(&cfg.iql, cfg.train.gamma, policy, cfg.run.init, device)
-                .with_parallel(cfg.run.parallel_update),
-        ),
-        Algorithm::Bc => unreachable!("refused above"),
-    };
+    let shape = RunShape::for_run(&cfg)?;
     let inputs = runtime::LearnerInputs {
         cfg: &cfg,
         run_dir: &args.run_dir,
@@ -116,13 +87,106 @@ fn main() -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The train split of the pretraining run's demos, relabelled with policy codes.
-fn human_transitions(cfg: &TrainConfig, codebook: &MacroVqVae) -> anyhow::Result<Replay> {
+/// The learner's algorithm over the codebooks' codes, and its human data.
+fn agent_over_codes(
+    cfg: &TrainConfig,
+    device: tch::Device,
+) -> anyhow::Result<(Replay, Box<dyn algos::Algorithm>)> {
+    let codebook = MacroVqVae::load_for_training(cfg, device)?;
+    let task = cfg.run.task;
+    // The networks' initial weights follow the run seed (a resumed run loads them).
+    tch::manual_seed(cfg.run.seed as i64);
+    let policy = PolicyNet::new(
+        task.obs_dim(),
+        codebook.shape.policy_codes(),
+        cfg.train.hidden_dim,
+        device,
+    );
+    himaq_common::nets::initialise(&policy.vs, cfg.run.init);
+    let human = match cfg.train.algo {
+        Algorithm::Sac => Replay::new(1, task.obs_dim()),
+        _ => human_transitions(cfg, &codebook)?,
+    };
+    let algo: Box<dyn algos::Algorithm> = match cfg.train.algo {
+        Algorithm::Rlpd | Algorithm::Sac => {
+            let human_fraction = if cfg.train.algo == Algorithm::Rlpd {
+                cfg.rlpd.human_fraction
+            } else {
+                0.0
+            };
+            Box::new(
+                DiscreteSac::new(
+                    &cfg.sac,
+                    human_fraction,
+                    cfg.train.gamma,
+                    policy,
+                    cfg.run.init,
+                    device,
+                )
+                .with_parallel(cfg.run.parallel_update),
+            )
+        }
+        Algorithm::Iql => Box::new(
+            Iql::new(&cfg.iql, cfg.train.gamma, policy, cfg.run.init, device)
+                .with_parallel(cfg.run.parallel_update),
+        ),
+        Algorithm::Bc => unreachable!("refused before"),
+    };
+    Ok((human, algo))
+}
+
+/// RLPD or SAC over primitive actions (no codebook), and RLPD's human data: the
+/// train split's one-step transitions.
+fn primitive_agent(
+    cfg: &TrainConfig,
+    primitive: &config::ContinuousSacConfig,
+    device: tch::Device,
+) -> anyhow::Result<(Replay, Box<dyn algos::Algorithm>)> {
+    let task = cfg.run.task;
+    tch::manual_seed(cfg.run.seed as i64);
+    let policy =
+        PolicyNet::tanh_gaussian(task.obs_dim(), task.act_dim(), cfg.train.hidden_dim, device);
+    himaq_common::nets::initialise(&policy.vs, cfg.run.init);
+    let (human, human_fraction) = if cfg.train.algo == Algorithm::Rlpd {
+        let (loaded, train, source) = train_split(cfg)?;
+        let human =
+            human_data::primitive_transitions(&loaded, &train, task.obs_dim(), task.act_dim())?;
+        tracing::info!(
+            "{} human one-step transitions from {} train demos of {}",
+            human.len(),
+            train.len(),
+            source.path.display()
+        );
+        (human, cfg.rlpd.human_fraction)
+    } else {
+        (Replay::with_actions(1, task.obs_dim(), task.act_dim()), 0.0)
+    };
+    let algo = ContinuousSac::new(
+        primitive,
+        human_fraction,
+        cfg.train.gamma,
+        policy,
+        cfg.run.init,
+        device,
+    );
+    Ok((human, Box::new(algo)))
+}
+
+/// The task's demos and the pretraining run's train split of them.
+fn train_split(
+    cfg: &TrainConfig,
+) -> anyhow::Result<(Vec<demos::Demonstration>, Vec<usize>, demos::DemoSource)> {
     let pretrained = himaq_common::codebook::pretrained_run(cfg)?;
     let source = demos::locate(cfg.run.task, cfg.data.demos.as_deref())?;
     let loaded = demos::load(&source, cfg.run.task)?;
     let (train, _) = pretrain::read_split(pretrained, loaded.len())
         .with_context(|| format!("the demos in {}", source.path.display()))?;
+    Ok((loaded, train, source))
+}
+
+/// The train split of the pretraining run's demos, relabelled with policy codes.
+fn human_transitions(cfg: &TrainConfig, codebook: &MacroVqVae) -> anyhow::Result<Replay> {
+    let (loaded, train, source) = train_split(cfg)?;
     let semantics = match cfg.train.algo {
         Algorithm::Iql => cfg.iql.human_transitions,
         Algorithm::Rlpd | Algorithm::Sac | Algorithm::Bc => cfg.rlpd.human_transitions,

@@ -1,5 +1,7 @@
 //! A ring buffer of macro transitions in struct-of-arrays form, ready to batch,
-//! that can be written into a checkpoint and read back.
+//! that can be written into a checkpoint and read back. Agents over codes store
+//! each transition's code; agents over primitive actions (one env step per
+//! decision) store the action itself as well.
 
 use std::collections::HashMap;
 
@@ -11,9 +13,13 @@ use tch::{Device, Kind, TchError, Tensor};
 pub struct Replay {
     capacity: usize,
     obs_dim: usize,
+    /// Primitive action dimensions stored per transition (0 for agents over codes).
+    act_dim: usize,
     pub states: Vec<f32>,
     pub next_states: Vec<f32>,
     pub codes: Vec<i64>,
+    /// Each transition's primitive action (capacity x act_dim; empty over codes).
+    pub actions: Vec<f32>,
     pub rewards: Vec<f32>,
     /// 1.0 for a true terminal (no bootstrap), else 0.0.
     pub terminals: Vec<f32>,
@@ -38,6 +44,8 @@ pub struct Batch {
     pub states: Tensor,
     /// Policy codes, i64.
     pub codes: Tensor,
+    /// Primitive actions (B x act_dim; B x 0 for a replay of codes).
+    pub actions: Tensor,
     /// Macro rewards (sum over the executed steps).
     pub rewards: Tensor,
     pub next_states: Tensor,
@@ -52,20 +60,25 @@ impl Batch {
     /// memory, asynchronously (libtorch keeps the buffer until the copy is done).
     pub fn gather(parts: &[(&Replay, &[usize])], device: Device) -> Batch {
         let obs_dim = parts.first().map_or(0, |(replay, _)| replay.obs_dim);
+        let act_dim = parts.first().map_or(0, |(replay, _)| replay.act_dim);
         assert!(
-            parts.iter().all(|(replay, _)| replay.obs_dim == obs_dim),
-            "a batch gathered from replays of different state sizes"
+            parts
+                .iter()
+                .all(|(replay, _)| replay.obs_dim == obs_dim && replay.act_dim == act_dim),
+            "a batch gathered from replays of different state or action sizes"
         );
         let rows: usize = parts.iter().map(|(_, indices)| indices.len()).sum();
-        let (n, d) = (rows as i64, obs_dim as i64);
-        // Layout: states, next states (rows x d each), rewards, terminals, codes.
-        let mut host = Vec::with_capacity(rows * (2 * obs_dim + 3));
+        let (n, d, a) = (rows as i64, obs_dim as i64, act_dim as i64);
+        // Layout: states, next states (rows x d each), rewards, terminals, codes,
+        // actions (rows x a).
+        let mut host = Vec::with_capacity(rows * (2 * obs_dim + 3 + act_dim));
         for field in [
             Field::States,
             Field::NextStates,
             Field::Rewards,
             Field::Terminals,
             Field::Codes,
+            Field::Actions,
         ] {
             for (replay, indices) in parts {
                 replay.append_field(field, indices, &mut host);
@@ -84,6 +97,7 @@ impl Batch {
             rewards: flat.narrow(0, 2 * n * d, n),
             terminals: flat.narrow(0, 2 * n * d + n, n),
             codes: flat.narrow(0, 2 * n * d + 2 * n, n).to_kind(Kind::Int64),
+            actions: flat.narrow(0, 2 * n * d + 3 * n, n * a).view([n, a]),
         }
     }
 }
@@ -96,6 +110,7 @@ enum Field {
     Rewards,
     Terminals,
     Codes,
+    Actions,
 }
 
 /// Codes travel in the batch's f32 buffer: exact below 2^24, far above any
@@ -112,13 +127,21 @@ pub struct Row<'a> {
 }
 
 impl Replay {
+    /// A replay of transitions over codes.
     pub fn new(capacity: usize, obs_dim: usize) -> Self {
+        Self::with_actions(capacity, obs_dim, 0)
+    }
+
+    /// A replay that also keeps each transition's `act_dim` primitive action.
+    pub fn with_actions(capacity: usize, obs_dim: usize, act_dim: usize) -> Self {
         Self {
             capacity,
             obs_dim,
+            act_dim,
             states: vec![0.0; capacity * obs_dim],
             next_states: vec![0.0; capacity * obs_dim],
             codes: vec![0; capacity],
+            actions: vec![0.0; capacity * act_dim],
             rewards: vec![0.0; capacity],
             terminals: vec![0.0; capacity],
             next: 0,
@@ -139,29 +162,54 @@ impl Replay {
         self.obs_dim
     }
 
+    pub fn act_dim(&self) -> usize {
+        self.act_dim
+    }
+
     /// Adds an actor's macro transition, overwriting the oldest when full. A
     /// true terminal is stored as one; a time-limit end as `time_limit` says.
+    /// A replay with actions keeps the first executed action (a primitive
+    /// decision executes exactly one).
     pub fn push(&mut self, t: &Transition, time_limit: TimeLimitEnd) {
         let time_limit_ends = time_limit == TimeLimitEnd::Terminal && t.flags.time_limit;
-        self.push_row(Row {
+        let row = Row {
             state: &t.state,
             code: i64::from(t.code),
             reward: t.reward as f32,
             next_state: &t.next_state,
             terminal: t.flags.terminal || time_limit_ends,
-        });
+        };
+        self.write(row, &t.actions[..self.act_dim.min(t.actions.len())]);
     }
 
+    /// Adds one transition over codes.
     pub fn push_row(&mut self, row: Row<'_>) {
+        self.write(row, &[]);
+    }
+
+    /// Adds one transition with its primitive action.
+    pub fn push_row_with_action(&mut self, row: Row<'_>, action: &[f32]) {
+        self.write(row, action);
+    }
+
+    fn write(&mut self, row: Row<'_>, action: &[f32]) {
         // Checked once here (and in `load_state`), not each time a batch is drawn.
         assert!(
             (0..MAX_CODE_IN_F32).contains(&row.code),
             "code {} is not a codebook index",
             row.code
         );
-        let (i, d) = (self.next, self.obs_dim);
+        assert_eq!(
+            action.len(),
+            self.act_dim,
+            "an action of {} dimensions for a replay of {}",
+            action.len(),
+            self.act_dim
+        );
+        let (i, d, a) = (self.next, self.obs_dim, self.act_dim);
         self.states[i * d..(i + 1) * d].copy_from_slice(row.state);
         self.next_states[i * d..(i + 1) * d].copy_from_slice(row.next_state);
+        self.actions[i * a..(i + 1) * a].copy_from_slice(action);
         self.codes[i] = row.code;
         self.rewards[i] = row.reward;
         self.terminals[i] = if row.terminal { 1.0 } else { 0.0 };
@@ -172,7 +220,7 @@ impl Replay {
 
     /// Appends every transition of `other`, oldest first.
     pub fn extend_from(&mut self, other: &Replay) {
-        let d = other.obs_dim;
+        let (d, a) = (other.obs_dim, other.act_dim);
         let start = if other.len < other.capacity {
             0
         } else {
@@ -180,13 +228,14 @@ impl Replay {
         };
         for k in 0..other.len {
             let i = (start + k) % other.capacity;
-            self.push_row(Row {
+            let row = Row {
                 state: &other.states[i * d..(i + 1) * d],
                 code: other.codes[i],
                 reward: other.rewards[i],
                 next_state: &other.next_states[i * d..(i + 1) * d],
                 terminal: other.terminals[i] != 0.0,
-            });
+            };
+            self.write(row, &other.actions[i * a..(i + 1) * a]);
         }
     }
 
@@ -216,6 +265,12 @@ impl Replay {
             Field::Rewards => out.extend(indices.iter().map(|&i| self.rewards[i])),
             Field::Terminals => out.extend(indices.iter().map(|&i| self.terminals[i])),
             Field::Codes => out.extend(indices.iter().map(|&i| self.codes[i] as f32)),
+            Field::Actions => {
+                let a = self.act_dim;
+                indices
+                    .iter()
+                    .for_each(|&i| out.extend_from_slice(&self.actions[i * a..(i + 1) * a]))
+            }
         }
     }
 
@@ -227,7 +282,7 @@ impl Replay {
     pub fn state_tensors(&self, prefix: &str) -> Vec<(String, Tensor)> {
         let (n, d) = (self.len, self.obs_dim);
         let matrix = |v: &[f32]| Tensor::from_slice(&v[..n * d]).view([n as i64, d as i64]);
-        vec![
+        let mut tensors = vec![
             (format!("{prefix}.states"), matrix(&self.states)),
             (format!("{prefix}.next_states"), matrix(&self.next_states)),
             (
@@ -246,7 +301,15 @@ impl Replay {
                 format!("{prefix}.cursor"),
                 Tensor::from_slice(&[self.next as i64, self.pushed as i64]),
             ),
-        ]
+        ];
+        if self.act_dim > 0 {
+            let a = self.act_dim;
+            tensors.push((
+                format!("{prefix}.actions"),
+                Tensor::from_slice(&self.actions[..n * a]).view([n as i64, a as i64]),
+            ));
+        }
+        tensors
     }
 
     /// Restores what [`Replay::state_tensors`] saved into an empty buffer.
@@ -294,6 +357,17 @@ impl Replay {
                 terminals.len()
             )));
         }
+        let a = self.act_dim;
+        let actions = if a > 0 {
+            floats("actions")?
+        } else {
+            Vec::new()
+        };
+        if actions.len() != n * a {
+            return Err(TchError::Shape(format!(
+                "{prefix}: saved actions do not have {a} dimensions for {n} transitions"
+            )));
+        }
         let cursor = integers("cursor")?;
         let [next, pushed] = cursor[..] else {
             return Err(TchError::Shape(format!(
@@ -309,6 +383,7 @@ impl Replay {
         self.states[..n * d].copy_from_slice(&states);
         self.next_states[..n * d].copy_from_slice(&next_states);
         self.codes[..n].copy_from_slice(&codes);
+        self.actions[..n * a].copy_from_slice(&actions);
         self.rewards[..n].copy_from_slice(&rewards);
         self.terminals[..n].copy_from_slice(&terminals);
         self.len = n;
@@ -423,5 +498,44 @@ mod tests {
         assert_eq!(b.states.size(), [3, 2]);
         let empty = Batch::gather(&[(&online, &[]), (&human, &[])], Device::Cpu);
         assert_eq!(empty.states.size(), [0, 2]);
+    }
+
+    #[test]
+    fn primitive_actions_travel_through_push_batch_extend_and_a_checkpoint() {
+        let mut replay = Replay::with_actions(3, 2, 2);
+        for v in [1.0f32, 2.0, 3.0, 4.0] {
+            let t = Transition {
+                actor_id: 0,
+                episode_id: 0,
+                step: 0,
+                code: 0,
+                policy_version: 1,
+                reward: f64::from(v),
+                flags: Default::default(),
+                executed: 1,
+                horizon: 1,
+                state: vec![v; 2],
+                next_state: vec![v + 1.0; 2],
+                actions: vec![v / 10.0, -v / 10.0],
+            };
+            replay.push(&t, TimeLimitEnd::Bootstrap);
+        }
+        let b = replay.batch(&[0, 2], Device::Cpu);
+        assert_eq!(b.actions.size(), [2, 2]);
+        let floats = |t: &Tensor| Vec::<f32>::try_from(t.reshape([-1])).unwrap();
+        assert_eq!(floats(&b.actions), [0.4, -0.4, 0.3, -0.3]);
+
+        let mut copy = Replay::with_actions(3, 2, 2);
+        copy.extend_from(&replay);
+        assert_eq!(floats(&copy.batch(&[0], Device::Cpu).actions), [0.2, -0.2]);
+
+        let saved: HashMap<String, Tensor> = replay.state_tensors("online").into_iter().collect();
+        let mut restored = Replay::with_actions(3, 2, 2);
+        restored.load_state(&saved, "online").unwrap();
+        assert_eq!(restored.actions, replay.actions);
+        let mut narrower = Replay::with_actions(3, 2, 3);
+        let err = narrower.load_state(&saved, "online").unwrap_err();
+        assert!(err.to_string().contains("3 dimensions"), "{err}");
+        assert!(Replay::new(3, 2).batch(&[], Device::Cpu).actions.size() == [0, 0]);
     }
 }

@@ -1,17 +1,20 @@
 //! `himaq bench learner`: gradient updates per second of each RL algorithm on
-//! replay of the real shapes (door: 39-dim states, 64 subaction codes), the
-//! learner's own code path without actors, so its speed is seen apart from the
-//! runtime's.
+//! replay of the real shapes (door: 39-dim states, 64 subaction codes, 28-dim
+//! primitive actions), the learner's own code path without actors, so its speed
+//! is seen apart from the runtime's. For the agents over primitive actions an
+//! update is one critic step: updates/s over env steps/s is the UTD ratio a
+//! machine affords.
 
 use std::time::Instant;
 
-use himaq_common::config::{DiscreteSacConfig, IqlConfig, NetworkInit};
+use himaq_common::config::{ContinuousSacConfig, DiscreteSacConfig, IqlConfig, NetworkInit};
 use himaq_common::policy::PolicyNet;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use tch::Device;
 
+use crate::algos::continuous_sac::ContinuousSac;
 use crate::algos::discrete_sac::DiscreteSac;
 use crate::algos::iql::Iql;
 use crate::algos::{Algorithm, Data};
@@ -29,15 +32,28 @@ pub enum Variant {
     Sac,
     /// IQL's update (offline and online share it).
     Iql,
+    /// Reference RLPD over primitive actions (`[primitive_rlpd]`: 10 LayerNorm
+    /// critics, batch 256, half human batches).
+    PrimitiveRlpd,
+    /// SAC over primitive actions (`[primitive_sac]`).
+    PrimitiveSac,
 }
 
 impl Variant {
-    pub const ALL: [Variant; 4] = [
+    pub const ALL: [Variant; 6] = [
         Variant::Rlpd,
         Variant::RlpdLayerNorm,
         Variant::Sac,
         Variant::Iql,
+        Variant::PrimitiveRlpd,
+        Variant::PrimitiveSac,
     ];
+
+    /// Whether the variant's update has the two-thread and fused switches
+    /// (the continuous SAC update runs serially with the fused optimizer).
+    pub fn has_update_switches(self) -> bool {
+        !matches!(self, Variant::PrimitiveRlpd | Variant::PrimitiveSac)
+    }
 
     pub fn name(self) -> &'static str {
         match self {
@@ -45,6 +61,8 @@ impl Variant {
             Variant::RlpdLayerNorm => "rlpd + layer norm",
             Variant::Sac => "sac",
             Variant::Iql => "iql",
+            Variant::PrimitiveRlpd => "rlpd (primitive)",
+            Variant::PrimitiveSac => "sac (primitive)",
         }
     }
 }
@@ -66,20 +84,96 @@ pub struct UpdateBenchRow {
 
 /// Random transitions of the given shape (the update's cost does not depend on
 /// the values).
-fn random_replay(len: usize, obs_dim: usize, codes: usize, rng: &mut ChaCha8Rng) -> Replay {
-    let mut replay = Replay::new(len, obs_dim);
+/// With `act_dim > 0` each transition also holds a random primitive action.
+fn random_replay(
+    len: usize,
+    obs_dim: usize,
+    codes: usize,
+    act_dim: usize,
+    rng: &mut ChaCha8Rng,
+) -> Replay {
+    let mut replay = Replay::with_actions(len, obs_dim, act_dim);
     for _ in 0..len {
         let state: Vec<f32> = (0..obs_dim).map(|_| rng.gen_range(-1.0..1.0)).collect();
         let next: Vec<f32> = (0..obs_dim).map(|_| rng.gen_range(-1.0..1.0)).collect();
-        replay.push_row(Row {
+        let action: Vec<f32> = (0..act_dim).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        let row = Row {
             state: &state,
             code: rng.gen_range(0..codes as i64),
             reward: rng.gen_range(0.0..1.0),
             next_state: &next,
             terminal: rng.gen_bool(0.02),
-        });
+        };
+        replay.push_row_with_action(row, &action);
     }
     replay
+}
+
+/// The network sizes of a timed update.
+#[derive(Debug, Clone, Copy)]
+pub struct UpdateDims {
+    pub obs_dim: usize,
+    pub codes: usize,
+    pub act_dim: usize,
+    pub hidden: usize,
+}
+
+/// The algorithm `variant` names, as the learner builds it with the default
+/// config, and its batch size.
+fn build(variant: Variant, setup: UpdateSetup, dims: UpdateDims) -> (Box<dyn Algorithm>, usize) {
+    let UpdateDims {
+        obs_dim,
+        codes,
+        act_dim,
+        hidden,
+    } = dims;
+    let device = setup.device;
+    let primitive = match variant {
+        Variant::PrimitiveRlpd => Some((ContinuousSacConfig::rlpd(), 0.5)),
+        Variant::PrimitiveSac => Some((ContinuousSacConfig::sac(), 0.0)),
+        _ => None,
+    };
+    if let Some((cfg, human_fraction)) = primitive {
+        let policy = PolicyNet::tanh_gaussian(obs_dim, act_dim, hidden, device);
+        let algo = ContinuousSac::new(
+            &cfg,
+            human_fraction,
+            0.99,
+            policy,
+            NetworkInit::Pytorch,
+            device,
+        );
+        return (Box::new(algo), cfg.batch_size);
+    }
+    let policy = PolicyNet::new(obs_dim, codes, hidden, device);
+    if variant == Variant::Iql {
+        // The prior's one-off fit (at the first update, in the warm-up) is
+        // not what this times: one pass is enough to give the KL term.
+        let cfg = IqlConfig {
+            prior_epochs: 1,
+            ..IqlConfig::default()
+        };
+        let algo = Iql::new(&cfg, 0.99, policy, NetworkInit::Pytorch, device)
+            .with_parallel(setup.parallel)
+            .with_fused(setup.fused);
+        return (Box::new(algo), cfg.batch_size);
+    }
+    let sac = DiscreteSacConfig {
+        critic_layer_norm: variant == Variant::RlpdLayerNorm,
+        ..DiscreteSacConfig::default()
+    };
+    let human_fraction = if variant == Variant::Sac { 0.0 } else { 0.5 };
+    let algo = DiscreteSac::new(
+        &sac,
+        human_fraction,
+        0.99,
+        policy,
+        NetworkInit::Pytorch,
+        device,
+    )
+    .with_parallel(setup.parallel)
+    .with_fused(setup.fused);
+    (Box::new(algo), sac.batch_size)
 }
 
 /// How one timed update runs.
@@ -95,13 +189,11 @@ pub struct UpdateSetup {
 }
 
 /// Updates per second of `variant` over about `seconds` (after a second of
-/// warm-up), with the default hyperparameters and `hidden` units.
+/// warm-up), with the default hyperparameters and `dims`.
 pub fn updates_per_second(
     variant: Variant,
     setup: UpdateSetup,
-    obs_dim: usize,
-    codes: usize,
-    hidden: usize,
+    dims: UpdateDims,
     seconds: f64,
 ) -> UpdateBenchRow {
     let UpdateSetup {
@@ -111,50 +203,14 @@ pub fn updates_per_second(
     } = setup;
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     tch::manual_seed(0);
-    let online = random_replay(10_000, obs_dim, codes, &mut rng);
-    let human = random_replay(5_000, obs_dim, codes, &mut rng);
-    let policy = PolicyNet::new(obs_dim, codes, hidden, device);
-    let sac = DiscreteSacConfig {
-        critic_layer_norm: variant == Variant::RlpdLayerNorm,
-        ..DiscreteSacConfig::default()
+    let act_dim = if variant.has_update_switches() {
+        0
+    } else {
+        dims.act_dim
     };
-    let human_fraction = match variant {
-        Variant::Sac => 0.0,
-        _ => 0.5,
-    };
-    let (mut algo, batch_size): (Box<dyn Algorithm>, usize) = match variant {
-        Variant::Iql => {
-            // The prior's one-off fit (at the first update, in the warm-up) is
-            // not what this times: one pass is enough to give the KL term.
-            let cfg = IqlConfig {
-                prior_epochs: 1,
-                ..IqlConfig::default()
-            };
-            (
-                Box::new(
-                    Iql::new(&cfg, 0.99, policy, NetworkInit::Pytorch, device)
-                        .with_parallel(parallel)
-                        .with_fused(fused),
-                ),
-                cfg.batch_size,
-            )
-        }
-        _ => (
-            Box::new(
-                DiscreteSac::new(
-                    &sac,
-                    human_fraction,
-                    0.99,
-                    policy,
-                    NetworkInit::Pytorch,
-                    device,
-                )
-                .with_parallel(parallel)
-                .with_fused(fused),
-            ),
-            sac.batch_size,
-        ),
-    };
+    let online = random_replay(10_000, dims.obs_dim, dims.codes, act_dim, &mut rng);
+    let human = random_replay(5_000, dims.obs_dim, dims.codes, act_dim, &mut rng);
+    let (mut algo, batch_size) = build(variant, setup, dims);
     let data = Data {
         online: &online,
         human: &human,
@@ -275,7 +331,13 @@ mod tests {
                     fused,
                     device: Device::Cpu,
                 };
-                let row = updates_per_second(variant, setup, 39, 64, 32, 0.05);
+                let dims = UpdateDims {
+                    obs_dim: 39,
+                    codes: 64,
+                    act_dim: 28,
+                    hidden: 32,
+                };
+                let row = updates_per_second(variant, setup, dims, 0.05);
                 assert!(row.updates >= 10 && row.updates_per_s > 0.0, "{row:?}");
             }
         }

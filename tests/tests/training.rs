@@ -467,3 +467,131 @@ fn bc_clones_the_train_split_and_is_evaluated_and_reported() {
     assert!(!output.status.success());
     assert!(stderr.contains("trains in one go"), "{stderr}");
 }
+
+/// The paper's comparators over primitive actions end to end: `--actions
+/// primitive` runs RLPD (human one-step transitions in half of each batch) and
+/// SAC over the same runtime with one env step per decision, resumes, is
+/// evaluated like every agent and named "RLPD" / "SAC" in the report beside the
+/// paper's rows.
+#[test]
+fn rlpd_and_sac_over_primitive_actions_train_resume_and_are_reported() {
+    let demos = door_demos();
+    let tmp = tempfile::tempdir().unwrap();
+    let pretrained = tmp.path().join("pretrain");
+    pretrain_small(&demos, &pretrained, 2, 1, 3);
+    let p = pretrained.to_str().unwrap();
+    let small = [
+        "log.interval_s=1",
+        "train.hidden_dim=64",
+        "train.eval_every_decisions=800",
+        "train.eval_episodes=2",
+        "runtime.publish_weights_every=50",
+    ];
+    let rlpd = tmp.path().join("rlpd");
+    let mut sets = small.to_vec();
+    sets.extend([
+        "primitive_rlpd.random_steps=300",
+        "primitive_rlpd.updates_per_step=0.5",
+        "primitive_rlpd.batch_size=64",
+        "primitive_rlpd.critics=4",
+    ]);
+    let args = |steps: &'static str| {
+        vec![
+            "--algo",
+            "rlpd",
+            "--actions",
+            "primitive",
+            "--actors",
+            "2",
+            "--steps",
+            steps,
+            "--pretrained",
+            p,
+        ]
+    };
+    let log = train(&args("1000"), &sets, Some(&rlpd));
+    assert!(log.contains("primitive actions"), "{log}");
+    assert!(log.contains("human one-step transitions"), "{log}");
+    let lines = metrics(&rlpd);
+    let last = lines.last().unwrap();
+    assert!(last["macro_decisions"].as_u64().unwrap() >= 1000, "{last}");
+    // One env step per decision: the env steps are the decisions.
+    assert_eq!(last["env_steps"], last["macro_decisions"], "{last}");
+    let online: Vec<&Value> = lines.iter().filter(|r| r["phase"] == "online").collect();
+    assert!(!online.is_empty(), "{lines:?}");
+    assert!(online
+        .iter()
+        .all(|r| r["critic_loss"].as_f64().is_some_and(f64::is_finite)));
+    assert!(
+        online.iter().any(|r| r["human_q_mean"].is_f64()),
+        "{online:?}"
+    );
+    assert!(rlpd.join("checkpoints/best/policy.safetensors").is_file());
+    assert_eq!(last["corrupt_transitions"], 0, "{last}");
+
+    let (output, _, stderr) = run(binary("himaq")
+        .args(["train", "--resume"])
+        .arg(&rlpd)
+        .args(["--steps", "1400"]));
+    assert!(output.status.success(), "{stderr}");
+    let resumed = state(&rlpd);
+    assert!(
+        resumed["counters"]["macro_decisions"].as_u64().unwrap() >= 1400,
+        "{resumed}"
+    );
+
+    let sac = tmp.path().join("sac");
+    let mut sets = small.to_vec();
+    sets.extend([
+        "primitive_sac.batch_size=64",
+        "primitive_sac.updates_per_step=0.5",
+    ]);
+    let args = [
+        "--algo",
+        "sac",
+        "--actions",
+        "primitive",
+        "--actors",
+        "1",
+        "--steps",
+        "600",
+        "--pretrained",
+        p,
+    ];
+    train(&args, &sets, Some(&sac));
+
+    let (result, _) = eval_two_episodes(&rlpd, &[]);
+    assert_eq!(result["episodes"], 2);
+    assert!(result["dtw_a"]["normalized"].is_f64(), "{result}");
+    eval_two_episodes(&sac, &[]);
+    let table = report_markdown(&[&rlpd, &sac], &tmp.path().join("report"));
+    assert!(
+        table.contains(
+            "| RLPD (batch_size=64, critics=4, random_steps=300, updates_per_step=0.5) | door |"
+        ),
+        "{table}"
+    );
+    assert!(
+        table.contains("| SAC (batch_size=64, updates_per_step=0.5) | door |"),
+        "{table}"
+    );
+    assert!(table.contains("| RLPD (paper) | door | -0.06"), "{table}");
+    assert!(table.contains("| SAC (paper) | door | -0.39"), "{table}");
+
+    let mut cmd = binary("himaq");
+    cmd.args([
+        "train",
+        "--algo",
+        "iql",
+        "--actions",
+        "primitive",
+        "--pretrained",
+        p,
+    ]);
+    let (output, _, stderr) = run(&mut cmd);
+    assert!(!output.status.success());
+    assert!(
+        stderr.contains("primitive actions are for algorithms rlpd and sac"),
+        "{stderr}"
+    );
+}

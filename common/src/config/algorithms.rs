@@ -5,7 +5,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::validate::{in_range, open_interval, positive};
-use super::ConfigError;
+use super::{ConfigError, TimeLimitEnd};
 
 /// Discrete SAC over subaction codes (section `[sac]`), used by both `rlpd` and
 /// `sac`. The defaults are MAQ's; the reference-RLPD options (critic ensemble with
@@ -89,6 +89,119 @@ impl DiscreteSacConfig {
             self.updates_per_decision,
             0.01,
             100.0,
+        )
+    }
+}
+
+/// SAC over primitive actions with a tanh-Gaussian actor and a learned
+/// temperature (sections `[primitive_rlpd]` and `[primitive_sac]`, one struct
+/// with each one's defaults). RLPD's are reference RLPD's as MAQ's authors ran it
+/// for the paper's RLPD rows (`ikostrikov/rlpd` `configs/rlpd_config.py` and
+/// `SACLearner.create`, flags from `rlglab/maq` `rlpd/MAQ_version_README.md`:
+/// `--utd_ratio=20 --start_training 10000`); SAC's are stable-baselines3's SAC
+/// defaults, which MAQ's `SAC/sac_train.py` trains with.
+///
+/// Every key is always present: `config::resolve` fills a section from its own
+/// defaults before reading it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ContinuousSacConfig {
+    /// Transitions per critic step (for RLPD, online + human).
+    pub batch_size: usize,
+    pub actor_learning_rate: f64,
+    pub critic_learning_rate: f64,
+    pub temperature_learning_rate: f64,
+    /// Polyak rate of the target critics, applied after every critic step.
+    pub tau: f64,
+    /// The temperature before it is learned.
+    pub initial_temperature: f64,
+    /// Target entropy per action dimension (reference RLPD: -1/2; SB3: -1).
+    pub target_entropy_per_dim: f64,
+    /// Critics in the ensemble (reference RLPD: 10 with LayerNorm; SAC: 2).
+    pub critics: usize,
+    /// Critics drawn at random for each target's minimum (RLPD: 2 of 10).
+    pub target_subset: usize,
+    pub critic_layer_norm: bool,
+    /// Subtract alpha log pi(a'|s') in the target (reference RLPD's `backup_entropy`).
+    pub backup_entropy: bool,
+    /// Critic steps per env step (the UTD ratio; reference RLPD: 20, SB3: 1).
+    /// The actor and temperature step once per whole env step's worth.
+    pub updates_per_step: f64,
+    /// Uniformly random actions before the policy acts (reference RLPD's
+    /// `start_training`: 10,000; SB3's `learning_starts`: 100).
+    pub random_steps: u64,
+    /// Online replay capacity in env steps (both: 1e6).
+    pub replay_capacity: usize,
+    /// What a time-limit end is to the critics (both bootstrap from it).
+    pub time_limit: TimeLimitEnd,
+}
+
+impl ContinuousSacConfig {
+    /// Reference RLPD, as the paper's RLPD rows ran it.
+    pub fn rlpd() -> Self {
+        Self {
+            batch_size: 256,
+            actor_learning_rate: 3e-4,
+            critic_learning_rate: 3e-4,
+            temperature_learning_rate: 3e-4,
+            tau: 0.005,
+            initial_temperature: 1.0,
+            target_entropy_per_dim: -0.5,
+            critics: 10,
+            target_subset: 2,
+            critic_layer_norm: true,
+            backup_entropy: true,
+            updates_per_step: 20.0,
+            random_steps: 10_000,
+            replay_capacity: 1_000_000,
+            time_limit: TimeLimitEnd::Bootstrap,
+        }
+    }
+
+    /// Stable-baselines3's SAC, as the paper's SAC row ran it.
+    pub fn sac() -> Self {
+        Self {
+            target_entropy_per_dim: -1.0,
+            critics: 2,
+            target_subset: 2,
+            critic_layer_norm: false,
+            updates_per_step: 1.0,
+            random_steps: 100,
+            ..Self::rlpd()
+        }
+    }
+
+    pub(super) fn validate(&self, section: &str) -> Result<(), ConfigError> {
+        let key = |name: &str| format!("{section}.{name}");
+        in_range(&key("batch_size"), self.batch_size, 2, 1 << 16)?;
+        positive(&key("actor_learning_rate"), self.actor_learning_rate)?;
+        positive(&key("critic_learning_rate"), self.critic_learning_rate)?;
+        positive(
+            &key("temperature_learning_rate"),
+            self.temperature_learning_rate,
+        )?;
+        open_interval(&key("tau"), self.tau, 0.0, 1.0 + 1e-12)?;
+        in_range(
+            &key("initial_temperature"),
+            self.initial_temperature,
+            1e-8,
+            1e6,
+        )?;
+        in_range(
+            &key("target_entropy_per_dim"),
+            self.target_entropy_per_dim,
+            -100.0,
+            100.0,
+        )?;
+        in_range(&key("critics"), self.critics, 1, 64)?;
+        in_range(&key("target_subset"), self.target_subset, 1, self.critics)?;
+        in_range(&key("updates_per_step"), self.updates_per_step, 0.01, 100.0)?;
+        in_range(&key("random_steps"), self.random_steps, 0, 1 << 40)?;
+        in_range(
+            &key("replay_capacity"),
+            self.replay_capacity,
+            1,
+            100_000_000,
         )
     }
 }

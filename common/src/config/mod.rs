@@ -68,7 +68,7 @@ impl RunKind for PretrainConfig {
 }
 
 /// Configuration of `himaq train`: online RL over the codebooks' subaction codes.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrainConfig {
     pub run: RunSection,
@@ -83,8 +83,31 @@ pub struct TrainConfig {
     pub iql: IqlConfig,
     /// Behaviour cloning's hyperparameters (algorithm `bc`).
     pub bc: BcConfig,
+    /// RLPD over primitive actions (`train.actions = "primitive"`).
+    pub primitive_rlpd: ContinuousSacConfig,
+    /// SAC over primitive actions.
+    pub primitive_sac: ContinuousSacConfig,
     pub runtime: RuntimeSection,
     pub log: LogSection,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            run: Default::default(),
+            data: Default::default(),
+            codebook: Default::default(),
+            train: Default::default(),
+            sac: Default::default(),
+            rlpd: Default::default(),
+            iql: Default::default(),
+            bc: Default::default(),
+            primitive_rlpd: ContinuousSacConfig::rlpd(),
+            primitive_sac: ContinuousSacConfig::sac(),
+            runtime: Default::default(),
+            log: Default::default(),
+        }
+    }
 }
 
 impl RunKind for TrainConfig {
@@ -100,6 +123,19 @@ impl RunKind for TrainConfig {
         self.rlpd.validate()?;
         self.iql.validate()?;
         self.bc.validate()?;
+        self.primitive_rlpd.validate("primitive_rlpd")?;
+        self.primitive_sac.validate("primitive_sac")?;
+        if self.train.actions == ActionSpace::Primitive
+            && !matches!(self.train.algo, Algorithm::Rlpd | Algorithm::Sac)
+        {
+            return Err(ConfigError::Invalid {
+                key: "train.actions".into(),
+                message: format!(
+                    "primitive actions are for algorithms rlpd and sac, not {} (behaviour cloning always acts with primitive actions)",
+                    self.train.algo.name()
+                ),
+            });
+        }
         if self.train.policy_over == PolicyOver::Action
             && self.codebook.decoder_input != DecoderInput::Action
         {
@@ -117,11 +153,57 @@ impl TrainConfig {
     /// Capacity of the learner's online replay: each algorithm's own (MAQ's RLPD
     /// keeps the last 10,000 macro transitions, its IQL up to 500,000).
     pub fn online_replay_capacity(&self) -> usize {
+        if let Some(primitive) = self.primitive_sac_config() {
+            return primitive.replay_capacity;
+        }
         match self.train.algo {
             Algorithm::Iql => self.iql.replay_capacity,
             Algorithm::Rlpd | Algorithm::Sac => self.train.replay_capacity,
             Algorithm::Bc => 0,
         }
+    }
+
+    /// The continuous-SAC section of an agent over primitive actions (RLPD's or
+    /// SAC's); None for agents over codes and for BC.
+    pub fn primitive_sac_config(&self) -> Option<&ContinuousSacConfig> {
+        match (self.train.actions, self.train.algo) {
+            (ActionSpace::Primitive, Algorithm::Rlpd) => Some(&self.primitive_rlpd),
+            (ActionSpace::Primitive, Algorithm::Sac) => Some(&self.primitive_sac),
+            _ => None,
+        }
+    }
+
+    /// The algorithm's name as run folders carry it: `rlpd`, or `rlpd-primitive`
+    /// over primitive actions.
+    pub fn agent_kind(&self) -> String {
+        match self.primitive_sac_config() {
+            Some(_) => format!("{}-primitive", self.train.algo.name()),
+            None => self.train.algo.name().to_string(),
+        }
+    }
+
+    /// Whether each decision is one primitive action (BC, and RL over
+    /// primitive actions) rather than a code.
+    pub fn acts_with_primitive_actions(&self) -> bool {
+        self.train.actions == ActionSpace::Primitive || self.train.algo == Algorithm::Bc
+    }
+
+    /// Decisions before the policy acts, in which actors act uniformly at
+    /// random (codes, or primitive actions); IQL has none.
+    pub fn warmup_decisions(&self) -> u64 {
+        if let Some(primitive) = self.primitive_sac_config() {
+            return primitive.random_steps;
+        }
+        match self.train.algo {
+            Algorithm::Iql => 0,
+            _ => self.train.warmup_decisions,
+        }
+    }
+
+    /// What a time-limit end is to the critics.
+    pub fn time_limit(&self) -> TimeLimitEnd {
+        self.primitive_sac_config()
+            .map_or(self.train.time_limit, |primitive| primitive.time_limit)
     }
 }
 
@@ -163,7 +245,10 @@ pub fn resolve<C: RunKind>(file: Option<&Path>, overrides: &[String]) -> Result<
     let protocol = protocol_of::<C>(&user)?;
     warn_of_pinned_preset_keys::<C>(&from_file, protocol)?;
     let defaults = toml::Table::try_from(C::default()).expect("defaults serialise to TOML");
-    let mut table = protocol::preset_table(protocol, &defaults);
+    // Every key starts from its default, so that a section whose defaults
+    // depend on where it sits (`primitive_rlpd`, `primitive_sac`) is read whole.
+    let mut table = defaults.clone();
+    protocol::merge(&mut table, protocol::preset_table(protocol, &defaults));
     protocol::merge(&mut table, user);
     let config: C = serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(|err| {
         let key = err.path().to_string();

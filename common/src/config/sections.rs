@@ -261,6 +261,9 @@ pub struct TrainSection {
     /// The preset the other keys start from (see [`super::Protocol`]).
     pub protocol: super::Protocol,
     pub algo: Algorithm,
+    /// What the policy chooses: codes decoded into macro actions (MAQ, HiMAQ) or
+    /// one primitive action per decision (the paper's RLPD and SAC rows).
+    pub actions: ActionSpace,
     /// Budget in macro decisions (MAQ counts these: 1e6).
     pub macro_decisions: u64,
     /// A pretraining run folder; when absent the codebooks are pretrained first.
@@ -341,6 +344,7 @@ impl Default for TrainSection {
         Self {
             protocol: super::Protocol::Paper,
             algo: Algorithm::Rlpd,
+            actions: ActionSpace::Codes,
             macro_decisions: 1_000_000,
             pretrained: None,
             gamma: 0.99,
@@ -407,6 +411,28 @@ pub enum Algorithm {
     /// Behaviour cloning on the train split's primitive actions: no codebook,
     /// no actors, trained within `himaq train` itself.
     Bc,
+}
+
+/// What an agent's decisions are.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ActionSpace {
+    /// A code of the pretrained codebooks, decoded into H primitive actions.
+    #[default]
+    Codes,
+    /// One primitive action (one env step) from a tanh-Gaussian policy; no
+    /// codebook. Algorithms `rlpd` and `sac` (sections `[primitive_rlpd]`,
+    /// `[primitive_sac]`).
+    Primitive,
+}
+
+impl ActionSpace {
+    pub fn name(self) -> &'static str {
+        match self {
+            ActionSpace::Codes => "codes",
+            ActionSpace::Primitive => "primitive",
+        }
+    }
 }
 
 impl Algorithm {

@@ -337,3 +337,56 @@ mod any_input {
         }
     }
 }
+
+#[test]
+fn the_primitive_sections_keep_their_own_defaults_under_overrides() {
+    let cfg: TrainConfig = resolve(
+        None,
+        &[
+            "primitive_sac.updates_per_step=2".into(),
+            "primitive_rlpd.random_steps=5".into(),
+        ],
+    )
+    .unwrap();
+    assert_eq!(cfg.primitive_sac.updates_per_step, 2.0);
+    assert_eq!(
+        cfg.primitive_sac.critics, 2,
+        "SAC's own default, not RLPD's"
+    );
+    assert_eq!(cfg.primitive_rlpd.random_steps, 5);
+    assert_eq!(cfg.primitive_rlpd.critics, 10);
+    assert!(
+        cfg.primitive_sac_config().is_none(),
+        "agents over codes by default"
+    );
+    let primitive: TrainConfig = resolve(
+        None,
+        &[
+            "train.actions=\"primitive\"".into(),
+            "train.algo=\"sac\"".into(),
+        ],
+    )
+    .unwrap();
+    assert_eq!(
+        primitive.primitive_sac_config(),
+        Some(&primitive.primitive_sac)
+    );
+    assert_eq!(primitive.warmup_decisions(), 100);
+    assert_eq!(primitive.online_replay_capacity(), 1_000_000);
+    assert_eq!(primitive.agent_kind(), "sac-primitive");
+    let err = resolve::<TrainConfig>(
+        None,
+        &[
+            "train.actions=\"primitive\"".into(),
+            "train.algo=\"iql\"".into(),
+        ],
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("train.actions"), "{err}");
+    let err =
+        resolve::<TrainConfig>(None, &["primitive_rlpd.target_subset=11".into()]).unwrap_err();
+    assert!(
+        err.to_string().contains("primitive_rlpd.target_subset"),
+        "{err}"
+    );
+}

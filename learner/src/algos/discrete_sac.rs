@@ -391,13 +391,13 @@ impl Algorithm for DiscreteSac {
         &self.actor
     }
 
-    fn q_of_codes(&self, states: &Tensor, codes: &Tensor) -> Tensor {
+    fn q_of(&self, b: &Batch) -> Tensor {
         tch::no_grad(|| {
             self.critics
-                .forward(states)
+                .forward(&b.states)
                 .gather(
                     2,
-                    &codes
+                    &b.codes
                         .view([1, -1, 1])
                         .expand([self.critics.len() as i64, -1, 1], false),
                     false,

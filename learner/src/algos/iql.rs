@@ -488,11 +488,11 @@ impl Algorithm for Iql {
         &self.policy
     }
 
-    fn q_of_codes(&self, states: &Tensor, codes: &Tensor) -> Tensor {
+    fn q_of(&self, b: &Batch) -> Tensor {
         tch::no_grad(|| {
-            let onehot = codes.one_hot(self.codes).to_kind(Kind::Float);
+            let onehot = b.codes.one_hot(self.codes).to_kind(Kind::Float);
             self.critics
-                .forward(states, &onehot)
+                .forward(&b.states, &onehot)
                 .mean_dim(0, false, Kind::Float)
         })
     }

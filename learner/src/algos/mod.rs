@@ -1,14 +1,18 @@
-//! The RL algorithms over subaction codes, one file each: [`discrete_sac`] (MAQ's
-//! "RLPD" when half of every batch is human data, plain SAC when none is) and
-//! [`iql`] (with MAQ's [`behaviour_prior`]). The learner loop drives them through
-//! [`Algorithm`].
+//! The RL algorithms, one file each. Over subaction codes: [`discrete_sac`]
+//! (MAQ's "RLPD" when half of every batch is human data, plain SAC when none is)
+//! and [`iql`] (with MAQ's [`behaviour_prior`]). Over primitive actions, the
+//! paper's comparators: [`continuous_sac`] (reference RLPD, and SAC) and [`bc`].
+//! The learner loop drives the RL ones through [`Algorithm`].
 
 pub mod bc;
 pub mod behaviour_prior;
+pub mod continuous_sac;
 pub mod discrete_sac;
 pub mod iql;
 pub mod networks;
 
+#[cfg(test)]
+mod continuous_tests;
 #[cfg(test)]
 mod tests;
 
@@ -18,7 +22,7 @@ use himaq_common::policy::PolicyNet;
 use rand_chacha::ChaCha8Rng;
 use tch::{TchError, Tensor};
 
-use crate::replay::Replay;
+use crate::replay::{Batch, Replay};
 
 /// The data an update may draw from.
 pub struct Data<'a> {
@@ -42,9 +46,10 @@ pub trait Algorithm {
     fn updates_per_decision(&self) -> f64;
     /// The policy the actors act with.
     fn policy(&self) -> &PolicyNet;
-    /// The critics' Q(s, code) for each state and its given code, averaged over the
-    /// critics (B): what `q_mean` averages over a batch.
-    fn q_of_codes(&self, states: &Tensor, codes: &Tensor) -> Tensor;
+    /// The critics' Q for each row's state and its code (or, over primitive
+    /// actions, its action), averaged over the critics (B): what `q_mean`
+    /// averages over a batch.
+    fn q_of(&self, b: &Batch) -> Tensor;
     /// Every network, target network, optimizer moment and counter, named.
     fn state_tensors(&self) -> Vec<(String, Tensor)>;
     /// Restores what `state_tensors` saved.

@@ -47,6 +47,15 @@ impl CriticEnsemble {
         Tensor::stack(&forward_members(&self.members, obs), 0)
     }
 
+    /// Q-values of the members at `picked` only: (picked x B x codes).
+    pub fn forward_some(&self, obs: &Tensor, picked: &[usize]) -> Tensor {
+        let members: Vec<Tensor> = picked
+            .iter()
+            .map(|&i| self.members[i].forward(obs))
+            .collect();
+        Tensor::stack(&members, 0)
+    }
+
     /// The members in two halves (the first one larger when their number is odd),
     /// for computing them on two threads at once.
     pub fn halves_mut(&mut self) -> (&mut [nn::Sequential], &mut [nn::Sequential]) {

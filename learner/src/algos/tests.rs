@@ -78,9 +78,15 @@ fn greedy(policy: &PolicyNet, state: &[f32; 2]) -> i64 {
 
 /// The critics' Q(state, code), as the learner's value watch reads them.
 fn q_of(algo: &dyn Algorithm, state: &[f32; 2], code: i64) -> f64 {
-    let obs = Tensor::from_slice(state).view([1, 2]);
-    algo.q_of_codes(&obs, &Tensor::from_slice(&[code]))
-        .double_value(&[0])
+    let mut one = Replay::new(1, 2);
+    one.push_row(Row {
+        state,
+        code,
+        reward: 0.0,
+        next_state: state,
+        terminal: false,
+    });
+    algo.q_of(&one.batch(&[0], Device::Cpu)).double_value(&[0])
 }
 
 /// Terminal transitions' Q-values are their rewards: B's code 2 pays 1, A's code 1

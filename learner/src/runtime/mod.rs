@@ -107,7 +107,12 @@ pub fn run(
         human,
         resume,
     } = inputs;
-    let mut online = Replay::new(cfg.online_replay_capacity(), shape.obs_dim);
+    let act_dim = if cfg.acts_with_primitive_actions() {
+        shape.act_dim
+    } else {
+        0
+    };
+    let mut online = Replay::with_actions(cfg.online_replay_capacity(), shape.obs_dim, act_dim);
     let checkpoints = run_dir.join("checkpoints");
     let (mut rng, mut st) = start_state(cfg, &checkpoints, algo, &mut online, resume)?;
     // The human half of RLPD's batches, or IQL's offline data, must exist.
@@ -122,8 +127,10 @@ pub fn run(
     }
     let mut book = Bookkeeping::open(cfg, run_dir, checkpoints, &st)?;
     let node = transport::node("learner")?;
-    let guard = match cfg.train.algo {
-        AlgorithmName::Iql => "--set iql.critic_layer_norm=true",
+    let guard = match (cfg.train.algo, cfg.primitive_sac_config().is_some()) {
+        (AlgorithmName::Iql, _) => "--set iql.critic_layer_norm=true",
+        (AlgorithmName::Sac, true) => "--set primitive_sac.critic_layer_norm=true",
+        (_, true) => "--set primitive_rlpd.critic_layer_norm=true",
         _ => "--set sac.critic_layer_norm=true",
     };
     let mut watch = ValueWatch::new(human, cfg.train.gamma, guard, algo.policy().vs.device());
@@ -141,11 +148,8 @@ pub fn run(
         control: transport::ControlSender::new(&node, run_id, &shape)?,
         launcher: run_dir::ParentWatch::new(),
         // Until the warm-up is over no weights are published and the actors pick
-        // uniformly random codes; IQL has no warm-up.
-        warmup: match cfg.train.algo {
-            AlgorithmName::Iql => 0,
-            _ => cfg.train.warmup_decisions,
-        },
+        // uniformly random codes (or primitive actions); IQL has no warm-up.
+        warmup: cfg.warmup_decisions(),
         utd: algo.updates_per_decision(),
         interval: Interval::new(&st.counters),
         cfg,
@@ -299,7 +303,7 @@ impl OnlineStage<'_> {
                 Ok(t) => {
                     take_transition(&t, &mut self.st, &mut self.streams, &mut self.interval);
                     if !t.flags.unstable {
-                        self.online.push(&t, self.cfg.train.time_limit);
+                        self.online.push(&t, self.cfg.time_limit());
                         self.watch.see_reward(t.reward);
                     }
                 }

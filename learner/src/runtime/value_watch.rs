@@ -7,10 +7,10 @@
 //! human windows shows it, and a warning names the guard once either leaves three
 //! times the bound.
 
-use tch::{Device, Tensor};
+use tch::Device;
 
 use crate::algos::Algorithm;
-use crate::replay::Replay;
+use crate::replay::{Batch, Replay};
 
 /// At most this many human windows are valued per metrics line, evenly spread
 /// over the buffer: about 4 GFLOP for a ten-critic ensemble, under 1% of a
@@ -21,8 +21,8 @@ const PROBE_WINDOWS: usize = 2048;
 const WARN_FACTOR: f64 = 3.0;
 
 pub struct ValueWatch {
-    /// The probed windows' states and codes; None without human data (SAC).
-    probe: Option<(Tensor, Tensor)>,
+    /// The probed human transitions; None without human data (SAC).
+    probe: Option<Batch>,
     largest_reward: f64,
     gamma: f64,
     /// The `--set` that guards this algorithm's critics, for the warning.
@@ -43,8 +43,7 @@ impl ValueWatch {
         let probe = (!human.is_empty()).then(|| {
             let n = human.len().min(PROBE_WINDOWS);
             let indices: Vec<usize> = (0..n).map(|i| i * human.len() / n).collect();
-            let batch = human.batch(&indices, device);
-            (batch.states, batch.codes)
+            human.batch(&indices, device)
         });
         let largest_reward = human
             .rewards
@@ -70,8 +69,7 @@ impl ValueWatch {
     }
 
     pub fn human_values(&self, algo: &dyn Algorithm) -> Option<HumanValues> {
-        let (states, codes) = self.probe.as_ref()?;
-        let q = algo.q_of_codes(states, codes);
+        let q = algo.q_of(self.probe.as_ref()?);
         Some(HumanValues {
             min: q.min().double_value(&[]),
             mean: q.mean(tch::Kind::Float).double_value(&[]),
