@@ -185,6 +185,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     };
     let result = serde_json::json!({
         "task": task.name(), "algo": cfg.train.algo.name(), "levels": cfg.codebook.levels, "seed": cfg.run.seed,
+        "actions": if cfg.acts_with_primitive_actions() { "primitive" } else { "codes" },
         "protocol": cfg.train.protocol.name(),
         "episodes": episodes.len(),
         "success": success_final,
@@ -249,11 +250,14 @@ fn selection_seeds(run_dir: &Path, cfg: &TrainConfig) -> anyhow::Result<Option<S
 
 fn markdown(r: &serde_json::Value) -> String {
     let f = |v: &serde_json::Value| v.as_f64().map_or("-".to_string(), |x| format!("{x:.3}"));
+    let acting = match r["actions"].as_str() {
+        Some("primitive") => "primitive actions".to_string(),
+        _ => format!("levels {}", r["levels"]),
+    };
     let mut out = format!(
-        "{} {} (levels {}), seed {}, {} episodes, {} policy, DTW {}\n\n",
+        "{} {} ({acting}), seed {}, {} episodes, {} policy, DTW {}\n\n",
         r["task"].as_str().unwrap_or(""),
         r["algo"].as_str().unwrap_or(""),
-        r["levels"],
         r["seed"],
         r["episodes"],
         r["checkpoint"].as_str().unwrap_or(""),

@@ -73,6 +73,8 @@ fn random_batch(n: i64, device: Device) -> Batch {
         rewards: Tensor::rand([n], opts) * 6.0 - 1.0,
         next_states: Tensor::randn([n, OBS], opts),
         terminals: Tensor::rand([n], opts).lt(0.1).to_kind(Kind::Float),
+        // Updates over codes read no primitive action.
+        actions: Tensor::zeros([n, 0], opts),
     };
     Batch {
         states: batch.states.to(device),
@@ -80,6 +82,7 @@ fn random_batch(n: i64, device: Device) -> Batch {
         rewards: batch.rewards.to(device),
         next_states: batch.next_states.to(device),
         terminals: batch.terminals.to(device),
+        actions: batch.actions.to(device),
     }
 }
 

@@ -44,6 +44,8 @@ fn random_batch(n: i64) -> Batch {
         rewards: Tensor::rand([n], opts) * 6.0 - 1.0,
         next_states: Tensor::randn([n, OBS], opts),
         terminals: Tensor::rand([n], opts).lt(0.1).to_kind(Kind::Float),
+        // Updates over codes read no primitive action.
+        actions: Tensor::zeros([n, 0], opts),
     }
 }
 

@@ -30,7 +30,7 @@ use rand_chacha::ChaCha8Rng;
 use tch::{Device, Kind, TchError, Tensor};
 
 use super::networks::CriticEnsemble;
-use super::{counter, load_variables, named_variables, Algorithm, Data, UpdateStats};
+use super::{counter, load_named_state, named_state, Algorithm, Data, UpdateStats};
 use crate::optim::{soft_update, Adam};
 use crate::replay::Batch;
 
@@ -249,13 +249,19 @@ impl Algorithm for ContinuousSac {
     }
 
     fn state_tensors(&self) -> Vec<(String, Tensor)> {
-        let mut out = named_variables(&self.actor.vs, "actor");
-        out.extend(named_variables(&self.critics.vs, "critics"));
-        out.extend(named_variables(&self.target_critics.vs, "target_critics"));
-        out.extend(named_variables(&self.temperature_vs, "temperature"));
-        out.extend(self.actor_opt.state_tensors("actor_opt"));
-        out.extend(self.critic_opt.state_tensors("critic_opt"));
-        out.extend(self.temperature_opt.state_tensors("temperature_opt"));
+        let mut out = named_state(
+            &[
+                ("actor", &self.actor.vs),
+                ("critics", &self.critics.vs),
+                ("target_critics", &self.target_critics.vs),
+                ("temperature", &self.temperature_vs),
+            ],
+            &[
+                ("actor_opt", &self.actor_opt),
+                ("critic_opt", &self.critic_opt),
+                ("temperature_opt", &self.temperature_opt),
+            ],
+        );
         out.push((
             "continuous_sac.critic_steps".into(),
             Tensor::from(self.critic_steps as i64),
@@ -264,13 +270,20 @@ impl Algorithm for ContinuousSac {
     }
 
     fn load_state(&mut self, saved: &HashMap<String, Tensor>) -> Result<(), TchError> {
-        load_variables(&mut self.actor.vs, saved, "actor")?;
-        load_variables(&mut self.critics.vs, saved, "critics")?;
-        load_variables(&mut self.target_critics.vs, saved, "target_critics")?;
-        load_variables(&mut self.temperature_vs, saved, "temperature")?;
-        self.actor_opt.load_state(saved, "actor_opt")?;
-        self.critic_opt.load_state(saved, "critic_opt")?;
-        self.temperature_opt.load_state(saved, "temperature_opt")?;
+        load_named_state(
+            saved,
+            &mut [
+                ("actor", &mut self.actor.vs),
+                ("critics", &mut self.critics.vs),
+                ("target_critics", &mut self.target_critics.vs),
+                ("temperature", &mut self.temperature_vs),
+            ],
+            &mut [
+                ("actor_opt", &mut self.actor_opt),
+                ("critic_opt", &mut self.critic_opt),
+                ("temperature_opt", &mut self.temperature_opt),
+            ],
+        )?;
         self.critic_steps = counter(saved, "continuous_sac.critic_steps")? as u64;
         Ok(())
     }

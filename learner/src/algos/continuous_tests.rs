@@ -59,10 +59,11 @@ fn small(mut cfg: ContinuousSacConfig) -> ContinuousSacConfig {
     cfg
 }
 
-fn agent(cfg: &ContinuousSacConfig, human_fraction: f64) -> ContinuousSac {
+/// The agent with networks drawn from libtorch's generator seeded with `seed`.
+fn agent(cfg: &ContinuousSacConfig, human_fraction: f64, seed: i64) -> ContinuousSac {
     // Networks this small run slower on two threads when the cores are busy.
     tch::set_num_threads(1);
-    tch::manual_seed(0);
+    tch::manual_seed(seed);
     let policy = PolicyNet::tanh_gaussian(2, 1, 32, Device::Cpu);
     ContinuousSac::new(
         cfg,
@@ -119,7 +120,7 @@ fn sac_learns_the_chain_from_random_actions() {
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let online = data(4000, &mut rng, |rng, _| rng.gen_range(-1.0..1.0));
     let human = Replay::with_actions(1, 2, 1);
-    let mut algo = agent(&small(ContinuousSacConfig::sac()), 0.0);
+    let mut algo = agent(&small(ContinuousSacConfig::sac()), 0.0, 0);
     train(&mut algo, &online, &human, 1500);
     assert_learnt_the_chain(&algo);
 }
@@ -137,7 +138,7 @@ fn rlpd_learns_the_chain_with_half_of_each_batch_human() {
             rng.gen_range(0.3..0.7)
         }
     });
-    let mut algo = agent(&small(ContinuousSacConfig::rlpd()), 0.5);
+    let mut algo = agent(&small(ContinuousSacConfig::rlpd()), 0.5, 0);
     train(&mut algo, &online, &human, 1500);
     assert_learnt_the_chain(&algo);
 }
@@ -150,18 +151,11 @@ fn a_restored_state_updates_exactly_as_the_original() {
     let human = data(100, &mut rng, |rng, _| rng.gen_range(0.0..1.0));
     let mut cfg = small(ContinuousSacConfig::rlpd());
     cfg.updates_per_step = 3.0; // the actor steps every third update
-    let mut original = agent(&cfg, 0.5);
+    let mut original = agent(&cfg, 0.5, 0);
     train(&mut original, &online, &human, 10);
     let saved: HashMap<String, Tensor> = original.state_tensors().into_iter().collect();
-    tch::manual_seed(99); // a fresh process's networks start elsewhere
-    let mut restored = ContinuousSac::new(
-        &cfg,
-        0.5,
-        0.99,
-        PolicyNet::tanh_gaussian(2, 1, 32, Device::Cpu),
-        NetworkInit::Pytorch,
-        Device::Cpu,
-    );
+    // A fresh process's networks start elsewhere.
+    let mut restored = agent(&cfg, 0.5, 99);
     restored.load_state(&saved).unwrap();
     let (mut r1, mut r2) = (ChaCha8Rng::seed_from_u64(5), ChaCha8Rng::seed_from_u64(5));
     for _ in 0..4 {

@@ -22,6 +22,7 @@ use himaq_common::policy::PolicyNet;
 use rand_chacha::ChaCha8Rng;
 use tch::{TchError, Tensor};
 
+use crate::optim::Adam;
 use crate::replay::{Batch, Replay};
 
 /// The data an update may draw from.
@@ -86,6 +87,37 @@ pub(crate) fn load_variables(
             )));
         }
         tch::no_grad(|| var.copy_(t));
+    }
+    Ok(())
+}
+
+/// An algorithm's networks and optimizers as named tensors for a checkpoint:
+/// each store's variables under its name, each optimizer's moments under its.
+pub(crate) fn named_state(
+    stores: &[(&str, &tch::nn::VarStore)],
+    optimizers: &[(&str, &Adam)],
+) -> Vec<(String, Tensor)> {
+    let mut out = Vec::new();
+    for (prefix, vs) in stores {
+        out.extend(named_variables(vs, prefix));
+    }
+    for (prefix, opt) in optimizers {
+        out.extend(opt.state_tensors(prefix));
+    }
+    out
+}
+
+/// Restores what [`named_state`] saved, checking every shape.
+pub(crate) fn load_named_state(
+    saved: &HashMap<String, Tensor>,
+    stores: &mut [(&str, &mut tch::nn::VarStore)],
+    optimizers: &mut [(&str, &mut Adam)],
+) -> Result<(), TchError> {
+    for (prefix, vs) in stores.iter_mut() {
+        load_variables(vs, saved, prefix)?;
+    }
+    for (prefix, opt) in optimizers.iter_mut() {
+        opt.load_state(saved, prefix)?;
     }
     Ok(())
 }
