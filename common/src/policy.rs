@@ -281,15 +281,21 @@ mod tests {
         let noise = standard_normal(&mut rng, 4, 3, Device::Cpu);
         let (actions, log_prob) = policy.sample_with_log_prob(&obs, &noise);
         let (mean, log_std) = policy.mean_and_log_std(&obs);
-        // The same density the naive way: N(u) / prod(1 - tanh(u)^2).
-        let u = &mean + log_std.exp() * &noise;
+        // The same density the naive way, in f64 (in f32, 1 - tanh(u)^2 loses
+        // its digits where tanh saturates): N(u) / prod(1 - tanh(u)^2).
+        let (mean, log_std) = (mean.to_kind(Kind::Double), log_std.to_kind(Kind::Double));
+        let u = &mean + log_std.exp() * noise.to_kind(Kind::Double);
         let std = log_std.exp();
         let z = (&u - &mean) / &std;
         let density = (z.square() * -0.5).exp() / (&std * (2.0 * std::f64::consts::PI).sqrt());
         let jacobian = u.tanh().square().neg() + 1.0;
-        let naive = (density.log() - jacobian.log()).sum_dim_intlist(1, false, Kind::Float);
-        let diff = (&log_prob - &naive).abs().max().double_value(&[]);
-        assert!(diff < 1e-4, "log-probabilities differ by {diff}");
+        let naive = (density.log() - jacobian.log()).sum_dim_intlist(1, false, Kind::Double);
+        let diff = (log_prob.to_kind(Kind::Double) - &naive).abs();
+        let relative = (diff / (naive.abs() + 1.0)).max().double_value(&[]);
+        assert!(
+            relative < 1e-5,
+            "log-probabilities differ by {relative} (relative)"
+        );
         assert!(actions.abs().max().double_value(&[]) < 1.0);
         assert_eq!(log_prob.size(), [4]);
     }
