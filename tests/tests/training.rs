@@ -529,14 +529,19 @@ fn rlpd_and_sac_over_primitive_actions_train_resume_and_are_reported() {
     assert!(rlpd.join("checkpoints/best/policy.safetensors").is_file());
     assert_eq!(last["corrupt_transitions"], 0, "{last}");
 
+    // The stop drains what the actors had in flight: resume past what was made.
+    let made = state(&rlpd)["counters"]["macro_decisions"]
+        .as_u64()
+        .unwrap();
+    let budget = (made + 400).to_string();
     let (output, _, stderr) = run(binary("himaq")
         .args(["train", "--resume"])
         .arg(&rlpd)
-        .args(["--steps", "1400"]));
+        .args(["--steps", &budget]));
     assert!(output.status.success(), "{stderr}");
     let resumed = state(&rlpd);
     assert!(
-        resumed["counters"]["macro_decisions"].as_u64().unwrap() >= 1400,
+        resumed["counters"]["macro_decisions"].as_u64().unwrap() >= made + 400,
         "{resumed}"
     );
 
