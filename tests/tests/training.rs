@@ -519,9 +519,15 @@ fn rlpd_and_sac_over_primitive_actions_train_resume_and_are_reported() {
     assert_eq!(last["env_steps"], last["macro_decisions"], "{last}");
     let online: Vec<&Value> = lines.iter().filter(|r| r["phase"] == "online").collect();
     assert!(!online.is_empty(), "{lines:?}");
-    assert!(online
+    // A line whose interval made no update has no losses.
+    let losses: Vec<f64> = online
         .iter()
-        .all(|r| r["critic_loss"].as_f64().is_some_and(f64::is_finite)));
+        .filter_map(|r| r["critic_loss"].as_f64())
+        .collect();
+    assert!(
+        !losses.is_empty() && losses.iter().all(|l| l.is_finite()),
+        "{online:?}"
+    );
     assert!(
         online.iter().any(|r| r["human_q_mean"].is_f64()),
         "{online:?}"
