@@ -10,13 +10,10 @@ use clap::Parser;
 use himaq_actor::assets;
 use himaq_actor::env::AdroitEnv;
 use himaq_actor::macro_actor::MacroActor;
-use himaq_common::codebook::MacroVqVae;
 use himaq_common::config::{Algorithm, TrainConfig};
 use himaq_common::messages::{Control, EpisodeSummary, Heartbeat};
-use himaq_common::policy::PolicyNet;
 use himaq_common::transport::{self, RunShape};
 use himaq_common::{config, logging};
-use tch::Device;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -57,16 +54,7 @@ fn run(args: &Args, cfg: &TrainConfig, stop: &Arc<AtomicBool>) -> anyhow::Result
     let started = std::time::Instant::now();
     let task = cfg.run.task;
     let env = AdroitEnv::new(task, &assets::locate(cfg.data.assets.as_deref())?)?;
-    let hidden = cfg.train.hidden_dim;
-    let (codebook, policy) = if cfg.acts_with_primitive_actions() {
-        let policy = PolicyNet::tanh_gaussian(task.obs_dim(), task.act_dim(), hidden, Device::Cpu);
-        (None, policy)
-    } else {
-        let codebook = MacroVqVae::load_for_training(cfg, Device::Cpu)?;
-        let codes = codebook.shape.policy_codes();
-        let policy = PolicyNet::new(task.obs_dim(), codes, hidden, Device::Cpu);
-        (Some(codebook), policy)
-    };
+    let (codebook, policy) = himaq_actor::rollout::acting_parts(cfg)?;
     let what = match codebook {
         Some(_) => format!("{} codes", policy.codes),
         None => format!("{}-dimensional primitive actions", task.act_dim()),

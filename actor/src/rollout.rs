@@ -4,13 +4,29 @@
 //! compare with the demonstrations. A policy over primitive actions (no
 //! codebook) gives one action per decision (its tanh mean when deterministic).
 
-use himaq_common::codebook::MacroVqVae;
+use himaq_common::codebook::{MacroVqVae, PretrainedError};
+use himaq_common::config::TrainConfig;
 use himaq_common::messages::EpisodeSummary;
 use himaq_common::policy::PolicyNet;
 use rand::Rng;
-use tch::{Kind, Tensor};
+use tch::{Device, Kind, Tensor};
 
 use crate::env::{AdroitEnv, EnvError, EpisodeEnd};
+
+/// What a run's actors decide with, on the CPU: the frozen codebook and a policy
+/// over its codes, or no codebook and a tanh-Gaussian policy over primitive
+/// actions. The policy's weights are the constructor's until loaded.
+pub fn acting_parts(cfg: &TrainConfig) -> Result<(Option<MacroVqVae>, PolicyNet), PretrainedError> {
+    let (task, hidden) = (cfg.run.task, cfg.train.hidden_dim);
+    if cfg.acts_with_primitive_actions() {
+        let policy = PolicyNet::tanh_gaussian(task.obs_dim(), task.act_dim(), hidden, Device::Cpu);
+        return Ok((None, policy));
+    }
+    let codebook = MacroVqVae::load_for_training(cfg, Device::Cpu)?;
+    let codes = codebook.shape.policy_codes();
+    let policy = PolicyNet::new(task.obs_dim(), codes, hidden, Device::Cpu);
+    Ok((Some(codebook), policy))
+}
 
 /// The primitive actions of one decision at `state`: the H a code chosen by
 /// `policy` decodes into (H x act_dim, row-major) with a codebook, else the one

@@ -16,16 +16,13 @@ use anyhow::Context;
 use himaq_actor::assets;
 use himaq_actor::env::AdroitEnv;
 use himaq_actor::rollout;
-use himaq_common::codebook::MacroVqVae;
 use himaq_common::config::{self, Algorithm, EvalSeeds, TrainConfig};
 use himaq_common::demos::{self, Demonstration};
 use himaq_common::metrics::likeness::{self, Distances, DtwMode, Trajectory};
-use himaq_common::policy::PolicyNet;
 use himaq_common::seeds::{self, derive_seed, EvaluationPurpose, SeedRange};
 use himaq_learner::algos::bc::BcPolicy;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
-use tch::Device;
 
 use crate::cli::{CheckpointChoice, DtwChoice, EvalArgs};
 
@@ -378,18 +375,7 @@ fn agent_episode(cfg: &TrainConfig, policy_path: &Path, seed: u64) -> anyhow::Re
         return cloned_episode(cfg, policy_path, seed);
     }
     let task = cfg.run.task;
-    let hidden = cfg.train.hidden_dim;
-    let (codebook, mut policy) = if cfg.acts_with_primitive_actions() {
-        let policy = PolicyNet::tanh_gaussian(task.obs_dim(), task.act_dim(), hidden, Device::Cpu);
-        (None, policy)
-    } else {
-        let codebook = MacroVqVae::load_for_training(cfg, Device::Cpu)?;
-        let codes = codebook.shape.policy_codes();
-        (
-            Some(codebook),
-            PolicyNet::new(task.obs_dim(), codes, hidden, Device::Cpu),
-        )
-    };
+    let (codebook, mut policy) = rollout::acting_parts(cfg)?;
     policy
         .vs
         .load(policy_path)
