@@ -7,19 +7,20 @@
 use himaq_common::codebook::{MacroVqVae, PretrainedError};
 use himaq_common::config::TrainConfig;
 use himaq_common::messages::EpisodeSummary;
-use himaq_common::policy::PolicyNet;
+use himaq_common::policy::{PolicyHead, PolicyNet};
 use rand::Rng;
 use tch::{Device, Kind, Tensor};
 
 use crate::env::{AdroitEnv, EnvError, EpisodeEnd};
 
 /// What a run's actors decide with, on the CPU: the frozen codebook and a policy
-/// over its codes, or no codebook and a tanh-Gaussian policy over primitive
-/// actions. The policy's weights are the constructor's until loaded.
+/// over its codes, or no codebook and a Gaussian policy over primitive
+/// actions (the algorithm's head). The policy's weights are the constructor's until loaded.
 pub fn acting_parts(cfg: &TrainConfig) -> Result<(Option<MacroVqVae>, PolicyNet), PretrainedError> {
     let (task, hidden) = (cfg.run.task, cfg.train.hidden_dim);
     if cfg.acts_with_primitive_actions() {
-        let policy = PolicyNet::tanh_gaussian(task.obs_dim(), task.act_dim(), hidden, Device::Cpu);
+        let head = PolicyHead::primitive(cfg.train.algo, task.act_dim());
+        let policy = PolicyNet::with_head(task.obs_dim(), head, hidden, Device::Cpu);
         return Ok((None, policy));
     }
     let codebook = MacroVqVae::load_for_training(cfg, Device::Cpu)?;

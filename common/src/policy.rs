@@ -1,19 +1,26 @@
 //! The policy the actors act with, an MLP obs -> 256 -> 256 -> head in f32 whose
-//! parameters travel as one flat slice (learner -> actors). Its head is either
-//! logits over codes (MAQ's actor) or, for the agents over primitive actions, a
-//! tanh-squashed Gaussian (reference RLPD's `TanhNormal`, SAC's actor):
+//! parameters travel as one flat slice (learner -> actors). Its head is logits
+//! over codes (MAQ's actor) or, for the agents over primitive actions, one of
+//! two Gaussians. RLPD's and SAC's is tanh-squashed (reference RLPD's
+//! `TanhNormal`):
 //!
 //!   [mu, log_sigma] = MLP(s),  log_sigma clipped to [-20, 2],
 //!   u = mu + sigma * eps (eps ~ N(0, I)),  a = tanh(u),
 //!   log pi(a|s) = sum_j [log N(u_j; mu_j, sigma_j) - log(1 - tanh(u_j)^2)],
 //!
 //! the last term computed as 2 (ln 2 - u - softplus(-2u)), which stays finite
-//! where tanh saturates.
+//! where tanh saturates. IQL's (MAQ's `IQL/iql.py` `GaussianPolicy`) squashes
+//! only its mean and learns one log standard deviation for all states, over
+//! states normalised by fixed moments that travel with the weights:
+//!
+//!   mu = tanh(MLP((s - shift) / scale)),  log_sigma a vector clipped to [-20, 2],
+//!   a = clip(mu + sigma * eps, -1, 1),  log pi(a|s) = sum_j log N(a_j; mu_j, sigma_j).
 
 use rand::Rng;
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
+use crate::config::Algorithm;
 use crate::nets::mlp;
 
 /// Reference RLPD's clip of the Gaussian head's log standard deviation
@@ -29,6 +36,9 @@ pub enum PolicyHead {
     /// Mean and log standard deviation of a tanh-squashed Gaussian over this
     /// many primitive action dimensions.
     TanhGaussian(usize),
+    /// The pre-tanh mean of a Gaussian over this many primitive action
+    /// dimensions whose log standard deviation is a learned vector (IQL's).
+    TanhMeanGaussian(usize),
 }
 
 impl PolicyHead {
@@ -36,14 +46,36 @@ impl PolicyHead {
         match self {
             PolicyHead::Codes(codes) => codes,
             PolicyHead::TanhGaussian(act_dim) => 2 * act_dim,
+            PolicyHead::TanhMeanGaussian(act_dim) => act_dim,
         }
     }
+
+    /// The head of a policy over primitive actions for `algo`: IQL's
+    /// state-independent Gaussian, or the tanh-squashed one of RLPD, SAC (and
+    /// what BC's runs are described with).
+    pub fn primitive(algo: Algorithm, act_dim: usize) -> Self {
+        match algo {
+            Algorithm::Iql => PolicyHead::TanhMeanGaussian(act_dim),
+            Algorithm::Rlpd | Algorithm::Sac | Algorithm::Bc => PolicyHead::TanhGaussian(act_dim),
+        }
+    }
+}
+
+/// The parameters of IQL's Gaussian besides the MLP.
+struct StateFreeGaussian {
+    /// ln sigma, one per action dimension (learned, starts at 0).
+    log_std: Tensor,
+    /// The fixed input moments: the network reads (s - shift) / scale. Not
+    /// trained; they are in the store so that they travel with the weights.
+    shift: Tensor,
+    scale: Tensor,
 }
 
 pub struct PolicyNet {
     pub vs: nn::VarStore,
     net: nn::Sequential,
     pub head: PolicyHead,
+    state_free: Option<StateFreeGaussian>,
     /// The codes it chooses among (0 for a Gaussian head).
     pub codes: usize,
     pub obs_dim: usize,
@@ -66,12 +98,24 @@ impl PolicyNet {
         let net = mlp(vs.root(), obs_dim, hidden, head.outputs(), false);
         let codes = match head {
             PolicyHead::Codes(codes) => codes,
-            PolicyHead::TanhGaussian(_) => 0,
+            PolicyHead::TanhGaussian(_) | PolicyHead::TanhMeanGaussian(_) => 0,
+        };
+        let state_free = match head {
+            PolicyHead::TanhMeanGaussian(act_dim) => {
+                let root = vs.root();
+                Some(StateFreeGaussian {
+                    log_std: root.zeros("log_std", &[act_dim as i64]),
+                    shift: root.zeros_no_train("input_shift", &[obs_dim as i64]),
+                    scale: root.ones_no_train("input_scale", &[obs_dim as i64]),
+                })
+            }
+            _ => None,
         };
         Self {
             vs,
             net,
             head,
+            state_free,
             codes,
             obs_dim,
             hidden,
@@ -82,7 +126,29 @@ impl PolicyNet {
     pub fn act_dim(&self) -> usize {
         match self.head {
             PolicyHead::Codes(_) => 0,
-            PolicyHead::TanhGaussian(act_dim) => act_dim,
+            PolicyHead::TanhGaussian(act_dim) | PolicyHead::TanhMeanGaussian(act_dim) => act_dim,
+        }
+    }
+
+    /// Sets the input moments of IQL's Gaussian: it reads (s - shift) / scale.
+    pub fn set_input_moments(&mut self, shift: &[f32], scale: &[f32]) {
+        let parts = self
+            .state_free
+            .as_mut()
+            .expect("only IQL's Gaussian normalises its input");
+        let device = self.vs.device();
+        tch::no_grad(|| {
+            parts.shift.copy_(&Tensor::from_slice(shift).to(device));
+            parts.scale.copy_(&Tensor::from_slice(scale).to(device));
+        });
+    }
+
+    /// States as the network reads them: normalised by IQL's Gaussian's
+    /// moments, as they are for every other head. IQL's critics read the same.
+    pub fn normalised(&self, obs: &Tensor) -> Tensor {
+        match &self.state_free {
+            Some(parts) => (obs - &parts.shift) / &parts.scale,
+            None => obs.shallow_clone(),
         }
     }
 
@@ -137,8 +203,17 @@ impl PolicyNet {
         self.net.forward(obs)
     }
 
-    /// The Gaussian head's mean and clipped log standard deviation (B x act_dim each).
+    /// A Gaussian head's mean (before the squash, for the tanh-squashed one)
+    /// and clipped log standard deviation (B x act_dim each).
     pub fn mean_and_log_std(&self, obs: &Tensor) -> (Tensor, Tensor) {
+        if let Some(parts) = &self.state_free {
+            let mean = self.net.forward(&self.normalised(obs)).tanh();
+            let log_std = parts
+                .log_std
+                .clamp(LOG_STD_MIN, LOG_STD_MAX)
+                .expand_as(&mean);
+            return (mean, log_std);
+        }
         let out = self.net.forward(obs);
         let act_dim = self.act_dim() as i64;
         assert!(act_dim > 0, "a policy over codes has no Gaussian head");
@@ -153,6 +228,10 @@ impl PolicyNet {
     /// probabilities (B), differentiable in the policy's parameters; `noise` is
     /// standard normal, B x act_dim (see [`standard_normal`]).
     pub fn sample_with_log_prob(&self, obs: &Tensor, noise: &Tensor) -> (Tensor, Tensor) {
+        assert!(
+            matches!(self.head, PolicyHead::TanhGaussian(_)),
+            "reparameterised tanh-squashed draws are RLPD's and SAC's head's"
+        );
         let (mean, log_std) = self.mean_and_log_std(obs);
         let u = &mean + log_std.exp() * noise;
         let gaussian = (noise.square() * -0.5 - &log_std - 0.5 * (2.0 * std::f64::consts::PI).ln())
@@ -162,8 +241,25 @@ impl PolicyNet {
         (u.tanh(), log_prob)
     }
 
-    /// A primitive action for one observation: tanh(mean) when `deterministic`
-    /// (how reference RLPD and SAC evaluate), else a draw with `rng`.
+    /// log pi(a|s) (B) of given actions under IQL's Gaussian, differentiable in
+    /// the policy's parameters.
+    pub fn log_prob_of(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
+        assert!(
+            self.state_free.is_some(),
+            "the log-likelihood of given actions is IQL's Gaussian's"
+        );
+        let (mean, log_std) = self.mean_and_log_std(obs);
+        let z = (actions - &mean) / log_std.exp();
+        (z.square() * -0.5 - &log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist(
+            1,
+            false,
+            Kind::Float,
+        )
+    }
+
+    /// A primitive action for one observation: the Gaussian's mode when
+    /// `deterministic` (how reference RLPD, SAC and iql.py evaluate), else a
+    /// draw with `rng` (tanh of it, or for IQL's Gaussian clipped to [-1, 1]).
     pub fn act(&self, obs: &[f64], deterministic: bool, rng: &mut impl Rng) -> Vec<f64> {
         let x = Tensor::from_slice(obs)
             .to_kind(Kind::Float)
@@ -179,14 +275,18 @@ impl PolicyNet {
             .expect("a row of actions")
         };
         let (mean, log_std) = (to_vec(mean), to_vec(log_std));
+        let squash = |u: f64| match self.head {
+            PolicyHead::TanhMeanGaussian(_) => u.clamp(-1.0, 1.0),
+            _ => u.tanh(),
+        };
         if deterministic {
-            return mean.iter().map(|m| m.tanh()).collect();
+            return mean.iter().map(|&m| squash(m)).collect();
         }
         let noise = standard_normals(rng, mean.len());
         mean.iter()
             .zip(&log_std)
             .zip(noise)
-            .map(|((m, s), e)| (m + s.exp() * f64::from(e)).tanh())
+            .map(|((m, s), e)| squash(m + s.exp() * f64::from(e)))
             .collect()
     }
 
@@ -320,5 +420,53 @@ mod tests {
             mean.abs() < 0.03 && (var - 1.0).abs() < 0.05,
             "{mean} {var}"
         );
+    }
+    #[test]
+    fn iqls_gaussian_reads_normalised_states_and_its_moments_travel_with_the_weights() {
+        let head = PolicyHead::primitive(Algorithm::Iql, 2);
+        assert_eq!(head, PolicyHead::TanhMeanGaussian(2));
+        let mut policy = PolicyNet::with_head(3, head, 8, Device::Cpu);
+        // The MLP, one log sigma per action dimension, the two moment vectors.
+        assert_eq!(
+            policy.param_count(),
+            3 * 8 + 8 + 8 * 8 + 8 + 8 * 2 + 2 + 2 + 3 + 3
+        );
+        let (shift, scale) = ([1.0f32, -2.0, 0.5], [2.0f32, 4.0, 0.25]);
+        policy.set_input_moments(&shift, &scale);
+        let obs = Tensor::from_slice(&[3.0f32, 2.0, 1.0]).view([1, 3]);
+        let by_hand = Tensor::from_slice(&[1.0f32, 1.0, 2.0]).view([1, 3]);
+        let diff = (policy.normalised(&obs) - &by_hand)
+            .abs()
+            .max()
+            .double_value(&[]);
+        assert!(diff < 1e-6, "{diff}");
+
+        let mut copy = PolicyNet::with_head(3, head, 8, Device::Cpu);
+        copy.load_flat(&policy.flat_params()).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        let state = [3.0, 2.0, 1.0];
+        let mode = policy.act(&state, true, &mut rng);
+        assert_eq!(mode, copy.act(&state, true, &mut rng));
+        assert!(mode.iter().all(|a| a.abs() < 1.0));
+        let draws: Vec<Vec<f64>> = (0..200)
+            .map(|_| policy.act(&state, false, &mut rng))
+            .collect();
+        // sigma starts at 1: draws are clipped to the action range, some at its ends.
+        assert!(draws.iter().flatten().all(|a| a.abs() <= 1.0));
+        assert!(draws.iter().flatten().any(|a| a.abs() == 1.0));
+
+        // log pi(a|s): a diagonal Gaussian around tanh(MLP(s)) with sigma = 1.
+        let actions = Tensor::from_slice(&[0.3f32, -1.5]).view([1, 2]);
+        let log_prob = policy.log_prob_of(&obs, &actions).double_value(&[0]);
+        let (mean, _) = policy.mean_and_log_std(&obs);
+        let mean = Vec::<f32>::try_from(mean.flatten(0, -1)).unwrap();
+        let naive: f64 = [0.3f64, -1.5]
+            .iter()
+            .zip(&mean)
+            .map(|(a, m)| {
+                -0.5 * (a - f64::from(*m)).powi(2) - 0.5 * (2.0 * std::f64::consts::PI).ln()
+            })
+            .sum();
+        assert!((log_prob - naive).abs() < 1e-5, "{log_prob} vs {naive}");
     }
 }

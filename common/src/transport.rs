@@ -81,7 +81,7 @@ impl RunShape {
         let hidden = cfg.train.hidden_dim;
         let (horizon, head) = if cfg.acts_with_primitive_actions() {
             // One env step per decision, no codebook.
-            (1, PolicyHead::TanhGaussian(task.act_dim()))
+            (1, PolicyHead::primitive(cfg.train.algo, task.act_dim()))
         } else {
             let meta = CodebookMeta::read(&pretrained_run(cfg)?.join("checkpoints"))?;
             let mut codebook = meta.shape();

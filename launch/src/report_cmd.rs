@@ -106,8 +106,19 @@ fn agent_name(cfg: &TrainConfig) -> String {
         // No codebook, no RL: the protocol's switches do not reach it.
         return "BC".to_string();
     }
-    if let Some(primitive) = cfg.primitive_sac_config() {
-        return primitive_agent_name(cfg.train.algo, primitive);
+    match cfg.primitive_agent() {
+        Some(config::PrimitiveAgent::Sac(primitive)) => {
+            let reference = match cfg.train.algo {
+                config::Algorithm::Rlpd => config::ContinuousSacConfig::rlpd(),
+                _ => config::ContinuousSacConfig::sac(),
+            };
+            return primitive_agent_name(cfg.train.algo, primitive, &reference);
+        }
+        Some(config::PrimitiveAgent::Iql(primitive)) => {
+            let reference = config::ContinuousIqlConfig::default();
+            return primitive_agent_name(cfg.train.algo, primitive, &reference);
+        }
+        None => {}
     }
     let base = if cfg.codebook.levels == 2 {
         "HiMAQ"
@@ -137,19 +148,15 @@ fn agent_name(cfg: &TrainConfig) -> String {
     }
 }
 
-/// The paper's names for the agents over primitive actions ("RLPD", "SAC"), with
+/// The paper's names for the agents over primitive actions ("RLPD", "SAC", "IQL"), with
 /// every key of their section the run set otherwise than the reference does.
-fn primitive_agent_name(
+fn primitive_agent_name<C: serde::Serialize>(
     algo: config::Algorithm,
-    primitive: &config::ContinuousSacConfig,
+    primitive: &C,
+    reference: &C,
 ) -> String {
-    let reference = match algo {
-        config::Algorithm::Rlpd => config::ContinuousSacConfig::rlpd(),
-        _ => config::ContinuousSacConfig::sac(),
-    };
-    let table =
-        |c: &config::ContinuousSacConfig| toml::Table::try_from(c).expect("a config serialises");
-    let (ours, theirs) = (table(primitive), table(&reference));
+    let table = |c: &C| toml::Table::try_from(c).expect("a config serialises");
+    let (ours, theirs) = (table(primitive), table(reference));
     let departures: Vec<String> = ours
         .iter()
         .filter(|(key, value)| theirs.get(*key) != Some(value))

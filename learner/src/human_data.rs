@@ -107,17 +107,23 @@ pub fn relabel(
     Ok(replay)
 }
 
+/// Reference RLPD's clip of the demonstrations' actions (`D4RLDataset`'s
+/// `clip_to_eps`): inside (-1, 1), where its tanh-squashed policy has a density.
+pub const TANH_ACTION_LIMIT: f64 = 1.0 - 1e-5;
+
 /// The one-step transitions (s_t, a_t, r_t, s_{t+1}, not done) of `episodes`
 /// (indices into `demos`), each demo without its last step (it has no next
 /// observation), for the agents over primitive actions. As MAQ's copy of
 /// reference RLPD reads its offline data (`rlpd/train_finetuning.py`,
-/// `D4RLDataset`): actions clipped to +-(1 - 1e-5), and no step done, since a
-/// demo's end is where the person stopped, not a true terminal.
+/// `D4RLDataset`): no step done, since a demo's end is where the person
+/// stopped, not a true terminal, and actions clipped to +-`action_limit` where
+/// one is given (RLPD's [`TANH_ACTION_LIMIT`], inside its tanh's range; MAQ's
+/// IQL baseline reads them as recorded).
 pub fn primitive_transitions(
     demos: &[Demonstration],
     episodes: &[usize],
-    obs_dim: usize,
-    act_dim: usize,
+    (obs_dim, act_dim): (usize, usize),
+    action_limit: Option<f64>,
 ) -> Result<Replay, HumanDataError> {
     let mut rewards = Vec::with_capacity(episodes.len());
     for &episode in episodes {
@@ -130,7 +136,7 @@ pub fn primitive_transitions(
     if n == 0 {
         return Err(HumanDataError::NoWindows { horizon: 1 });
     }
-    const LIMIT: f64 = 1.0 - 1e-5;
+    let limit = action_limit.unwrap_or(f64::INFINITY);
     let mut replay = Replay::with_actions(n, obs_dim, act_dim);
     let to_f32 = |v: &[f64]| -> Vec<f32> { v.iter().map(|&x| x as f32).collect() };
     for (&episode, demo_rewards) in episodes.iter().zip(&rewards) {
@@ -144,7 +150,7 @@ pub fn primitive_transitions(
                 .actions
                 .row(t)
                 .iter()
-                .map(|&a| a.clamp(-LIMIT, LIMIT) as f32)
+                .map(|&a| a.clamp(-limit, limit) as f32)
                 .collect();
             let row = Row {
                 state: &state,
@@ -420,7 +426,8 @@ mod tests {
         let mut big = demo(4, true);
         big.actions.data[0] = 3.0;
         let demos = vec![demo(3, true), big];
-        let replay = primitive_transitions(&demos, &[0, 1], 3, 2).unwrap();
+        let replay =
+            primitive_transitions(&demos, &[0, 1], (3, 2), Some(TANH_ACTION_LIMIT)).unwrap();
         assert_eq!(replay.len(), 2 + 3);
         assert_eq!(replay.act_dim(), 2);
         // Demo 1's first step: reward r_0, next state its row 1, the action clipped.
@@ -432,12 +439,14 @@ mod tests {
         assert_eq!(replay.next_states[2 * 3], 0.03);
         assert_eq!(replay.actions[2 * 2], (1.0 - 1e-5) as f32);
         assert!(replay.terminals.iter().all(|&d| d == 0.0));
+        let as_recorded = primitive_transitions(&demos, &[0, 1], (3, 2), None).unwrap();
+        assert_eq!(as_recorded.actions[2 * 2], 3.0);
         assert!(matches!(
-            primitive_transitions(&[demo(3, false)], &[0], 3, 2),
+            primitive_transitions(&[demo(3, false)], &[0], (3, 2), None),
             Err(HumanDataError::NoRewards { episode: 0 })
         ));
         assert!(matches!(
-            primitive_transitions(&demos, &[0], 3, 5),
+            primitive_transitions(&demos, &[0], (3, 5), None),
             Err(HumanDataError::ActionDims { found: 2, .. })
         ));
     }

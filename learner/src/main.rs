@@ -7,12 +7,13 @@ use std::sync::Arc;
 use anyhow::Context;
 use clap::Parser;
 use himaq_common::codebook::MacroVqVae;
-use himaq_common::config::{Algorithm, TrainConfig};
-use himaq_common::policy::PolicyNet;
+use himaq_common::config::{Algorithm, PrimitiveAgent, TrainConfig};
+use himaq_common::policy::{PolicyHead, PolicyNet};
 use himaq_common::transport::RunShape;
 use himaq_common::{config, demos, logging};
 use himaq_learner::algos::{
-    self, continuous_sac::ContinuousSac, discrete_sac::DiscreteSac, iql::Iql,
+    self, continuous_iql, continuous_iql::ContinuousIql, continuous_sac::ContinuousSac,
+    discrete_sac::DiscreteSac, iql::Iql,
 };
 use himaq_learner::replay::Replay;
 use himaq_learner::{human_data, pretrain, runtime};
@@ -60,8 +61,9 @@ fn main() -> anyhow::Result<()> {
             "train.algo = \"bc\" trains within `himaq train` itself, not in a learner process"
         );
     }
-    let (human, mut algo) = match cfg.primitive_sac_config() {
-        Some(primitive) => primitive_agent(&cfg, primitive, device)?,
+    let (human, mut algo) = match cfg.primitive_agent() {
+        Some(PrimitiveAgent::Sac(primitive)) => primitive_sac_agent(&cfg, primitive, device)?,
+        Some(PrimitiveAgent::Iql(primitive)) => primitive_iql_agent(&cfg, primitive, device)?,
         None => agent_over_codes(&cfg, device)?,
     };
     let shape = RunShape::for_run(&cfg)?;
@@ -137,7 +139,7 @@ fn agent_over_codes(
 
 /// RLPD or SAC over primitive actions (no codebook), and RLPD's human data: the
 /// train split's one-step transitions.
-fn primitive_agent(
+fn primitive_sac_agent(
     cfg: &TrainConfig,
     primitive: &config::ContinuousSacConfig,
     device: tch::Device,
@@ -149,14 +151,13 @@ fn primitive_agent(
     himaq_common::nets::initialise(&policy.vs, cfg.run.init);
     let (human, human_fraction) = if cfg.train.algo == Algorithm::Rlpd {
         let (loaded, train, source) = train_split(cfg)?;
-        let human =
-            human_data::primitive_transitions(&loaded, &train, task.obs_dim(), task.act_dim())?;
-        tracing::info!(
-            "{} human one-step transitions from {} train demos of {}",
-            human.len(),
-            train.len(),
-            source.path.display()
-        );
+        let human = human_data::primitive_transitions(
+            &loaded,
+            &train,
+            (task.obs_dim(), task.act_dim()),
+            Some(human_data::TANH_ACTION_LIMIT),
+        )?;
+        log_primitive_transitions(&human, &train, &source);
         (human, cfg.rlpd.human_fraction)
     } else {
         (Replay::with_actions(1, task.obs_dim(), task.act_dim()), 0.0)
@@ -170,6 +171,43 @@ fn primitive_agent(
         device,
     );
     Ok((human, Box::new(algo)))
+}
+
+/// IQL over primitive actions, and its offline data: the train split's one-step
+/// transitions, actions as recorded; its networks read states normalised by
+/// the train split's observation moments.
+fn primitive_iql_agent(
+    cfg: &TrainConfig,
+    primitive: &config::ContinuousIqlConfig,
+    device: tch::Device,
+) -> anyhow::Result<(Replay, Box<dyn algos::Algorithm>)> {
+    let task = cfg.run.task;
+    tch::manual_seed(cfg.run.seed as i64);
+    let head = PolicyHead::primitive(cfg.train.algo, task.act_dim());
+    let mut policy = PolicyNet::with_head(task.obs_dim(), head, cfg.train.hidden_dim, device);
+    himaq_common::nets::initialise(&policy.vs, cfg.run.init);
+    let (loaded, train, source) = train_split(cfg)?;
+    let human =
+        human_data::primitive_transitions(&loaded, &train, (task.obs_dim(), task.act_dim()), None)?;
+    log_primitive_transitions(&human, &train, &source);
+    let observations: Vec<&[f64]> = train
+        .iter()
+        .flat_map(|&episode| loaded[episode].observations.rows())
+        .collect();
+    let (shift, scale) =
+        continuous_iql::state_moments(&observations, task.obs_dim(), primitive.normalize_states);
+    policy.set_input_moments(&shift, &scale);
+    let algo = ContinuousIql::new(primitive, cfg.train.gamma, policy, cfg.run.init, device);
+    Ok((human, Box::new(algo)))
+}
+
+fn log_primitive_transitions(human: &Replay, train: &[usize], source: &demos::DemoSource) {
+    tracing::info!(
+        "{} human one-step transitions from {} train demos of {}",
+        human.len(),
+        train.len(),
+        source.path.display()
+    );
 }
 
 /// The task's demos and the pretraining run's train split of them.

@@ -7,13 +7,16 @@
 
 use std::time::Instant;
 
-use himaq_common::config::{ContinuousSacConfig, DiscreteSacConfig, IqlConfig, NetworkInit};
-use himaq_common::policy::PolicyNet;
+use himaq_common::config::{
+    self, ContinuousIqlConfig, ContinuousSacConfig, DiscreteSacConfig, IqlConfig, NetworkInit,
+};
+use himaq_common::policy::{PolicyHead, PolicyNet};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use tch::Device;
 
+use crate::algos::continuous_iql::ContinuousIql;
 use crate::algos::continuous_sac::ContinuousSac;
 use crate::algos::discrete_sac::DiscreteSac;
 use crate::algos::iql::Iql;
@@ -37,22 +40,29 @@ pub enum Variant {
     PrimitiveRlpd,
     /// SAC over primitive actions (`[primitive_sac]`).
     PrimitiveSac,
+    /// IQL over primitive actions (`[primitive_iql]`).
+    PrimitiveIql,
 }
 
 impl Variant {
-    pub const ALL: [Variant; 6] = [
+    pub const ALL: [Variant; 7] = [
         Variant::Rlpd,
         Variant::RlpdLayerNorm,
         Variant::Sac,
         Variant::Iql,
         Variant::PrimitiveRlpd,
         Variant::PrimitiveSac,
+        Variant::PrimitiveIql,
     ];
 
     /// Whether the variant's update has the two-thread and fused switches
-    /// (the continuous SAC update runs serially with the fused optimizer).
+    /// (the updates over primitive actions run serially with the fused
+    /// optimizer).
     pub fn has_update_switches(self) -> bool {
-        !matches!(self, Variant::PrimitiveRlpd | Variant::PrimitiveSac)
+        !matches!(
+            self,
+            Variant::PrimitiveRlpd | Variant::PrimitiveSac | Variant::PrimitiveIql
+        )
     }
 
     pub fn name(self) -> &'static str {
@@ -63,6 +73,7 @@ impl Variant {
             Variant::Iql => "iql",
             Variant::PrimitiveRlpd => "rlpd (primitive)",
             Variant::PrimitiveSac => "sac (primitive)",
+            Variant::PrimitiveIql => "iql (primitive)",
         }
     }
 }
@@ -143,6 +154,13 @@ fn build(variant: Variant, setup: UpdateSetup, dims: UpdateDims) -> (Box<dyn Alg
             NetworkInit::Pytorch,
             device,
         );
+        return (Box::new(algo), cfg.batch_size);
+    }
+    if variant == Variant::PrimitiveIql {
+        let cfg = ContinuousIqlConfig::default();
+        let head = PolicyHead::primitive(config::Algorithm::Iql, act_dim);
+        let policy = PolicyNet::with_head(obs_dim, head, hidden, device);
+        let algo = ContinuousIql::new(&cfg, 0.99, policy, NetworkInit::Pytorch, device);
         return (Box::new(algo), cfg.batch_size);
     }
     let policy = PolicyNet::new(obs_dim, codes, hidden, device);

@@ -469,12 +469,12 @@ fn bc_clones_the_train_split_and_is_evaluated_and_reported() {
 }
 
 /// The paper's comparators over primitive actions end to end: `--actions
-/// primitive` runs RLPD (human one-step transitions in half of each batch) and
-/// SAC over the same runtime with one env step per decision, resumes, is
-/// evaluated like every agent and named "RLPD" / "SAC" in the report beside the
-/// paper's rows.
+/// primitive` runs RLPD (human one-step transitions in half of each batch), SAC
+/// and IQL (an offline stage first) over the same runtime with one env step per
+/// decision, resumes, is evaluated like every agent and named "RLPD" / "SAC" /
+/// "IQL" in the report beside the paper's rows.
 #[test]
-fn rlpd_and_sac_over_primitive_actions_train_resume_and_are_reported() {
+fn rlpd_sac_and_iql_over_primitive_actions_train_resume_and_are_reported() {
     let demos = door_demos();
     let tmp = tempfile::tempdir().unwrap();
     let pretrained = tmp.path().join("pretrain");
@@ -483,7 +483,7 @@ fn rlpd_and_sac_over_primitive_actions_train_resume_and_are_reported() {
     let small = [
         "log.interval_s=1",
         "train.hidden_dim=64",
-        "train.eval_every_decisions=800",
+        "train.eval_every_decisions=400",
         "train.eval_episodes=2",
         "runtime.publish_weights_every=50",
     ];
@@ -532,6 +532,7 @@ fn rlpd_and_sac_over_primitive_actions_train_resume_and_are_reported() {
         online.iter().any(|r| r["human_q_mean"].is_f64()),
         "{online:?}"
     );
+    // Rounds open at 400 and 800 decisions: the first closes long before the end.
     assert!(rlpd.join("checkpoints/best/policy.safetensors").is_file());
     assert_eq!(last["corrupt_transitions"], 0, "{last}");
 
@@ -589,20 +590,48 @@ fn rlpd_and_sac_over_primitive_actions_train_resume_and_are_reported() {
     assert!(table.contains("| RLPD (paper) | door | -0.06"), "{table}");
     assert!(table.contains("| SAC (paper) | door | -0.39"), "{table}");
 
-    let mut cmd = binary("himaq");
-    cmd.args([
-        "train",
+    // IQL over primitive actions: its offline stage on the human transitions,
+    // then online steps from its Gaussian.
+    let iql = tmp.path().join("iql");
+    let mut sets = small.to_vec();
+    sets.extend([
+        "primitive_iql.batch_size=64",
+        "primitive_iql.offline_updates=200",
+        "primitive_iql.updates_per_step=0.5",
+    ]);
+    let args = [
         "--algo",
         "iql",
         "--actions",
         "primitive",
+        "--actors",
+        "1",
+        "--steps",
+        "400",
         "--pretrained",
         p,
-    ]);
-    let (output, _, stderr) = run(&mut cmd);
-    assert!(!output.status.success());
+    ];
+    let log = train(&args, &sets, Some(&iql));
+    assert!(log.contains("human one-step transitions"), "{log}");
+    assert!(log.contains("offline updates 200/200"), "{log}");
+    assert!(iql.join("checkpoints/offline/policy.safetensors").is_file());
+    let lines = metrics(&iql);
+    let offline: Vec<&Value> = lines.iter().filter(|r| r["phase"] == "offline").collect();
     assert!(
-        stderr.contains("primitive actions are for algorithms rlpd and sac"),
-        "{stderr}"
+        offline
+            .iter()
+            .any(|r| r["value_loss"].as_f64().is_some_and(f64::is_finite)),
+        "{lines:?}"
     );
+    let last = lines.last().unwrap();
+    assert!(last["macro_decisions"].as_u64().unwrap() >= 400, "{last}");
+    assert_eq!(last["env_steps"], last["macro_decisions"], "{last}");
+    assert_eq!(last["corrupt_transitions"], 0, "{last}");
+    eval_two_episodes(&iql, &[]);
+    let table = report_markdown(&[&iql], &tmp.path().join("report-iql"));
+    assert!(
+        table.contains("| IQL (batch_size=64, offline_updates=200, updates_per_step=0.5) | door |"),
+        "{table}"
+    );
+    assert!(table.contains("| IQL (paper) | door | 0.43"), "{table}");
 }

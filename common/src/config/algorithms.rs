@@ -206,6 +206,102 @@ impl ContinuousSacConfig {
     }
 }
 
+/// Implicit Q-learning over primitive actions (section `[primitive_iql]`): the
+/// paper's IQL row. The defaults are those of MAQ's own IQL baseline,
+/// `rlglab/maq` `IQL/iql.py` (`TrainConfig` and `ImplicitQLearning`, CORL's
+/// IQL): twin critics and a value network over states normalised by the human
+/// data's moments, a Gaussian actor whose mean is tanh of an MLP and whose log
+/// standard deviation is one learned vector, `offline_updates` steps on the
+/// human data, then one update per env step on human and online data together.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ContinuousIqlConfig {
+    /// Transitions per update, drawn uniformly over human and online data.
+    pub batch_size: usize,
+    pub actor_learning_rate: f64,
+    pub critic_learning_rate: f64,
+    pub value_learning_rate: f64,
+    /// The actor's learning rate follows PyTorch's `CosineAnnealingLR` with
+    /// `T_max = offline_updates` over all its updates, offline and online
+    /// (iql.py's `actor_lr_schedule`, stepped every update: it reaches 0 at the
+    /// end of the offline stage and climbs back over the online one).
+    pub cosine_actor_schedule: bool,
+    /// The value network's expectile (iql.py's `iql_tau`).
+    pub expectile: f64,
+    /// Inverse temperature of the advantage weights (iql.py's `beta`).
+    pub temperature: f64,
+    /// Clamp of exp(temperature * advantage) (iql.py's `EXP_ADV_MAX`).
+    pub max_weight: f64,
+    /// Polyak rate of the target critics, applied after every update.
+    pub tau: f64,
+    /// Updates on the human data alone before acting (iql.py: 1e6).
+    pub offline_updates: u64,
+    /// Updates per env step online (iql.py: one per step).
+    pub updates_per_step: f64,
+    /// Every network sees (s - mean) / (std + 1e-3), the moments of the train
+    /// split's observations (iql.py's `normalize`, on by default).
+    pub normalize_states: bool,
+    /// LayerNorm after each hidden layer of the critics and value network (not
+    /// in iql.py).
+    pub critic_layer_norm: bool,
+    /// Online replay capacity in env steps. iql.py keeps one 2,000,000 buffer
+    /// holding the human data and every online step (none overwritten in 1e6
+    /// steps); the human data is kept apart here, so 1e6 holds the same.
+    pub replay_capacity: usize,
+    /// What a time-limit end is to the critics (iql.py's `real_done` is false
+    /// at the limit: it bootstraps).
+    pub time_limit: TimeLimitEnd,
+}
+
+impl Default for ContinuousIqlConfig {
+    fn default() -> Self {
+        Self {
+            batch_size: 256,
+            actor_learning_rate: 3e-4,
+            critic_learning_rate: 3e-4,
+            value_learning_rate: 3e-4,
+            cosine_actor_schedule: true,
+            expectile: 0.7,
+            temperature: 3.0,
+            max_weight: 100.0,
+            tau: 0.005,
+            offline_updates: 1_000_000,
+            updates_per_step: 1.0,
+            normalize_states: true,
+            critic_layer_norm: false,
+            replay_capacity: 1_000_000,
+            time_limit: TimeLimitEnd::Bootstrap,
+        }
+    }
+}
+
+impl ContinuousIqlConfig {
+    pub(super) fn validate(&self) -> Result<(), ConfigError> {
+        let key = |name: &str| format!("primitive_iql.{name}");
+        in_range(&key("batch_size"), self.batch_size, 1, 1 << 16)?;
+        positive(&key("actor_learning_rate"), self.actor_learning_rate)?;
+        positive(&key("critic_learning_rate"), self.critic_learning_rate)?;
+        positive(&key("value_learning_rate"), self.value_learning_rate)?;
+        open_interval(&key("expectile"), self.expectile, 0.0, 1.0)?;
+        positive(&key("temperature"), self.temperature)?;
+        positive(&key("max_weight"), self.max_weight)?;
+        open_interval(&key("tau"), self.tau, 0.0, 1.0 + 1e-12)?;
+        in_range(
+            &key("offline_updates"),
+            self.offline_updates,
+            0,
+            1_000_000_000,
+        )?;
+        in_range(&key("updates_per_step"), self.updates_per_step, 0.0, 100.0)?;
+        in_range(
+            &key("replay_capacity"),
+            self.replay_capacity,
+            1,
+            100_000_000,
+        )
+    }
+}
+
 /// What RLPD adds to discrete SAC (section `[rlpd]`): symmetric sampling.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]

@@ -87,6 +87,8 @@ pub struct TrainConfig {
     pub primitive_rlpd: ContinuousSacConfig,
     /// SAC over primitive actions.
     pub primitive_sac: ContinuousSacConfig,
+    /// IQL over primitive actions.
+    pub primitive_iql: ContinuousIqlConfig,
     pub runtime: RuntimeSection,
     pub log: LogSection,
 }
@@ -104,6 +106,7 @@ impl Default for TrainConfig {
             bc: Default::default(),
             primitive_rlpd: ContinuousSacConfig::rlpd(),
             primitive_sac: ContinuousSacConfig::sac(),
+            primitive_iql: Default::default(),
             runtime: Default::default(),
             log: Default::default(),
         }
@@ -125,17 +128,7 @@ impl RunKind for TrainConfig {
         self.bc.validate()?;
         self.primitive_rlpd.validate("primitive_rlpd")?;
         self.primitive_sac.validate("primitive_sac")?;
-        if self.train.actions == ActionSpace::Primitive
-            && !matches!(self.train.algo, Algorithm::Rlpd | Algorithm::Sac)
-        {
-            return Err(ConfigError::Invalid {
-                key: "train.actions".into(),
-                message: format!(
-                    "primitive actions are for algorithms rlpd and sac, not {} (behaviour cloning always acts with primitive actions)",
-                    self.train.algo.name()
-                ),
-            });
-        }
+        self.primitive_iql.validate()?;
         if self.train.policy_over == PolicyOver::Action
             && self.codebook.decoder_input != DecoderInput::Action
         {
@@ -153,8 +146,10 @@ impl TrainConfig {
     /// Capacity of the learner's online replay: each algorithm's own (MAQ's RLPD
     /// keeps the last 10,000 macro transitions, its IQL up to 500,000).
     pub fn online_replay_capacity(&self) -> usize {
-        if let Some(primitive) = self.primitive_sac_config() {
-            return primitive.replay_capacity;
+        match self.primitive_agent() {
+            Some(PrimitiveAgent::Sac(primitive)) => return primitive.replay_capacity,
+            Some(PrimitiveAgent::Iql(primitive)) => return primitive.replay_capacity,
+            None => {}
         }
         match self.train.algo {
             Algorithm::Iql => self.iql.replay_capacity,
@@ -163,12 +158,25 @@ impl TrainConfig {
         }
     }
 
+    /// The section of an RL agent over primitive actions (RLPD's, SAC's or
+    /// IQL's); None for agents over codes and for BC.
+    pub fn primitive_agent(&self) -> Option<PrimitiveAgent<'_>> {
+        if self.train.actions != ActionSpace::Primitive {
+            return None;
+        }
+        match self.train.algo {
+            Algorithm::Rlpd => Some(PrimitiveAgent::Sac(&self.primitive_rlpd)),
+            Algorithm::Sac => Some(PrimitiveAgent::Sac(&self.primitive_sac)),
+            Algorithm::Iql => Some(PrimitiveAgent::Iql(&self.primitive_iql)),
+            Algorithm::Bc => None,
+        }
+    }
+
     /// The continuous-SAC section of an agent over primitive actions (RLPD's or
-    /// SAC's); None for agents over codes and for BC.
+    /// SAC's); None otherwise.
     pub fn primitive_sac_config(&self) -> Option<&ContinuousSacConfig> {
-        match (self.train.actions, self.train.algo) {
-            (ActionSpace::Primitive, Algorithm::Rlpd) => Some(&self.primitive_rlpd),
-            (ActionSpace::Primitive, Algorithm::Sac) => Some(&self.primitive_sac),
+        match self.primitive_agent() {
+            Some(PrimitiveAgent::Sac(primitive)) => Some(primitive),
             _ => None,
         }
     }
@@ -176,7 +184,7 @@ impl TrainConfig {
     /// The algorithm's name as run folders carry it: `rlpd`, or `rlpd-primitive`
     /// over primitive actions.
     pub fn agent_kind(&self) -> String {
-        match self.primitive_sac_config() {
+        match self.primitive_agent() {
             Some(_) => format!("{}-primitive", self.train.algo.name()),
             None => self.train.algo.name().to_string(),
         }
@@ -202,9 +210,21 @@ impl TrainConfig {
 
     /// What a time-limit end is to the critics.
     pub fn time_limit(&self) -> TimeLimitEnd {
-        self.primitive_sac_config()
-            .map_or(self.train.time_limit, |primitive| primitive.time_limit)
+        match self.primitive_agent() {
+            Some(PrimitiveAgent::Sac(primitive)) => primitive.time_limit,
+            Some(PrimitiveAgent::Iql(primitive)) => primitive.time_limit,
+            None => self.train.time_limit,
+        }
     }
+}
+
+/// The hyperparameters of an RL agent over primitive actions.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum PrimitiveAgent<'a> {
+    /// RLPD or SAC (`[primitive_rlpd]`, `[primitive_sac]`).
+    Sac(&'a ContinuousSacConfig),
+    /// IQL (`[primitive_iql]`).
+    Iql(&'a ContinuousIqlConfig),
 }
 
 /// Why a configuration could not be resolved. Each variant names the file or key.

@@ -262,7 +262,7 @@ pub struct TrainSection {
     pub protocol: super::Protocol,
     pub algo: Algorithm,
     /// What the policy chooses: codes decoded into macro actions (MAQ, HiMAQ) or
-    /// one primitive action per decision (the paper's RLPD and SAC rows).
+    /// one primitive action per decision (the paper's RLPD, SAC and IQL rows).
     pub actions: ActionSpace,
     /// Budget in macro decisions (MAQ counts these: 1e6).
     pub macro_decisions: u64,
@@ -420,9 +420,9 @@ pub enum ActionSpace {
     /// A code of the pretrained codebooks, decoded into H primitive actions.
     #[default]
     Codes,
-    /// One primitive action (one env step) from a tanh-Gaussian policy; no
-    /// codebook. Algorithms `rlpd` and `sac` (sections `[primitive_rlpd]`,
-    /// `[primitive_sac]`).
+    /// One primitive action (one env step) from a Gaussian policy; no
+    /// codebook. Sections `[primitive_rlpd]`, `[primitive_sac]` and
+    /// `[primitive_iql]` hold each algorithm's settings.
     Primitive,
 }
 

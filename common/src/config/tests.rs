@@ -374,15 +374,28 @@ fn the_primitive_sections_keep_their_own_defaults_under_overrides() {
     assert_eq!(primitive.warmup_decisions(), 100);
     assert_eq!(primitive.online_replay_capacity(), 1_000_000);
     assert_eq!(primitive.agent_kind(), "sac-primitive");
-    let err = resolve::<TrainConfig>(
+    let iql: TrainConfig = resolve(
         None,
         &[
             "train.actions=\"primitive\"".into(),
             "train.algo=\"iql\"".into(),
+            "primitive_iql.offline_updates=5".into(),
         ],
     )
-    .unwrap_err();
-    assert!(err.to_string().contains("train.actions"), "{err}");
+    .unwrap();
+    assert_eq!(
+        iql.primitive_agent(),
+        Some(PrimitiveAgent::Iql(&iql.primitive_iql))
+    );
+    assert_eq!(iql.primitive_iql.offline_updates, 5);
+    assert_eq!(iql.primitive_iql.temperature, 3.0, "iql.py's beta");
+    assert_eq!(iql.warmup_decisions(), 0);
+    assert_eq!(iql.online_replay_capacity(), 1_000_000);
+    assert_eq!(iql.time_limit(), TimeLimitEnd::Bootstrap);
+    assert_eq!(iql.agent_kind(), "iql-primitive");
+    assert!(iql.primitive_sac_config().is_none());
+    let err = resolve::<TrainConfig>(None, &["primitive_iql.expectile=1.5".into()]).unwrap_err();
+    assert!(err.to_string().contains("primitive_iql.expectile"), "{err}");
     let err =
         resolve::<TrainConfig>(None, &["primitive_rlpd.target_subset=11".into()]).unwrap_err();
     assert!(

@@ -1,4 +1,4 @@
-//! Learning-signal tests of SAC over primitive actions on a two-state chain
+//! Learning-signal tests of SAC and IQL over primitive actions on a two-state chain
 //! whose best first action only pays off through the bootstrapped value of the
 //! next state, so a learner that ignores s', terminals, the critic target or the
 //! sign of the actor loss fails.
@@ -9,12 +9,15 @@
 
 use std::collections::HashMap;
 
-use himaq_common::config::{ContinuousSacConfig, NetworkInit};
-use himaq_common::policy::PolicyNet;
+use himaq_common::config::{
+    Algorithm as AlgorithmName, ContinuousIqlConfig, ContinuousSacConfig, NetworkInit,
+};
+use himaq_common::policy::{PolicyHead, PolicyNet};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tch::{Device, Tensor};
 
+use super::continuous_iql::{self, ContinuousIql};
 use super::continuous_sac::ContinuousSac;
 use super::{Algorithm, Data};
 use crate::replay::{Replay, Row};
@@ -183,4 +186,93 @@ fn a_restored_state_updates_exactly_as_the_original() {
         original.policy().flat_params(),
         restored.policy().flat_params()
     );
+}
+
+fn iql_agent(cfg: &ContinuousIqlConfig, moments: (&[f32], &[f32]), seed: i64) -> ContinuousIql {
+    tch::set_num_threads(1);
+    tch::manual_seed(seed);
+    let head = PolicyHead::primitive(AlgorithmName::Iql, 1);
+    let mut policy = PolicyNet::with_head(2, head, 32, Device::Cpu);
+    policy.set_input_moments(moments.0, moments.1);
+    ContinuousIql::new(cfg, 0.99, policy, NetworkInit::Pytorch, Device::Cpu)
+}
+
+fn small_iql() -> ContinuousIqlConfig {
+    ContinuousIqlConfig {
+        batch_size: 64,
+        actor_learning_rate: 1e-3,
+        critic_learning_rate: 1e-3,
+        value_learning_rate: 1e-3,
+        cosine_actor_schedule: false,
+        ..Default::default()
+    }
+}
+
+#[test]
+fn iql_learns_the_chain_from_random_human_data_alone() {
+    let _guard = crate::torch_rng_lock();
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    // Uniform actions: only the advantage weights can move the mean to the best.
+    let human = data(4000, &mut rng, |rng, _| rng.gen_range(-1.0..1.0));
+    let online = Replay::with_actions(1, 2, 1);
+    // Moments that are not the identity, so that the critics and the policy
+    // must both read normalised states to agree.
+    let mut algo = iql_agent(&small_iql(), (&[0.5, 0.5], &[0.5, 0.5]), 0);
+    train(&mut algo, &online, &human, 3000);
+    assert_learnt_the_chain(&algo);
+}
+
+#[test]
+fn iqls_restored_state_updates_exactly_as_the_original() {
+    let _guard = crate::torch_rng_lock();
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let online = data(500, &mut rng, |rng, _| rng.gen_range(-1.0..1.0));
+    let human = data(100, &mut rng, |rng, _| rng.gen_range(0.0..1.0));
+    let cfg = ContinuousIqlConfig {
+        cosine_actor_schedule: true,
+        offline_updates: 7,
+        ..small_iql()
+    };
+    let mut original = iql_agent(&cfg, (&[0.5, 0.5], &[0.5, 0.5]), 0);
+    train(&mut original, &online, &human, 10);
+    let saved: HashMap<String, Tensor> = original.state_tensors().into_iter().collect();
+    // Another process's networks and moments start elsewhere.
+    let mut restored = iql_agent(&cfg, (&[0.0, 0.0], &[1.0, 1.0]), 99);
+    restored.load_state(&saved).unwrap();
+    let (mut r1, mut r2) = (ChaCha8Rng::seed_from_u64(5), ChaCha8Rng::seed_from_u64(5));
+    let data = Data {
+        online: &online,
+        human: &human,
+    };
+    for _ in 0..4 {
+        let a = original.update(&data, &mut r1).unwrap();
+        let b = restored.update(&data, &mut r2).unwrap();
+        assert_eq!(a.0, b.0);
+    }
+    assert_eq!(
+        original.policy().flat_params(),
+        restored.policy().flat_params()
+    );
+}
+
+#[test]
+fn the_actor_schedule_is_pytorchs_cosine_annealing() {
+    let lr = |step| continuous_iql::cosine_learning_rate(3e-4, step, 100);
+    assert_eq!(lr(0), 3e-4);
+    assert!((lr(50) - 1.5e-4).abs() < 1e-12);
+    assert!(lr(100).abs() < 1e-12);
+    // Past T_max the scheduler climbs back (iql.py steps it online too).
+    assert!((lr(150) - 1.5e-4).abs() < 1e-12);
+    assert!((lr(200) - 3e-4).abs() < 1e-12);
+    assert_eq!(continuous_iql::cosine_learning_rate(3e-4, 5, 0), 3e-4);
+}
+
+#[test]
+fn state_moments_are_the_mean_and_the_std_plus_epsilon() {
+    let rows: [&[f64]; 4] = [&[1.0, 5.0], &[3.0, 5.0], &[1.0, 5.0], &[3.0, 5.0]];
+    let (mean, scale) = continuous_iql::state_moments(&rows, 2, true);
+    assert_eq!(mean, [2.0, 5.0]);
+    assert_eq!(scale, [1.0 + 1e-3, 1e-3].map(|v: f64| v as f32));
+    let (mean, scale) = continuous_iql::state_moments(&rows, 2, false);
+    assert_eq!((mean, scale), (vec![0.0, 0.0], vec![1.0, 1.0]));
 }

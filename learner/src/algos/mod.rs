@@ -1,11 +1,13 @@
 //! The RL algorithms, one file each. Over subaction codes: [`discrete_sac`]
 //! (MAQ's "RLPD" when half of every batch is human data, plain SAC when none is)
 //! and [`iql`] (with MAQ's [`behaviour_prior`]). Over primitive actions, the
-//! paper's comparators: [`continuous_sac`] (reference RLPD, and SAC) and [`bc`].
+//! paper's comparators: [`continuous_sac`] (reference RLPD, and SAC),
+//! [`continuous_iql`] and [`bc`].
 //! The learner loop drives the RL ones through [`Algorithm`].
 
 pub mod bc;
 pub mod behaviour_prior;
+pub mod continuous_iql;
 pub mod continuous_sac;
 pub mod discrete_sac;
 pub mod iql;

@@ -122,13 +122,15 @@ pub fn run(
             cfg.train.algo.name()
         )));
     }
-    if cfg.train.algo == AlgorithmName::Iql && cfg.iql.shared_replay && !resume {
+    let iql_over_codes = cfg.train.algo == AlgorithmName::Iql && cfg.primitive_agent().is_none();
+    if iql_over_codes && cfg.iql.shared_replay && !resume {
         share_replay(&mut online, human)?;
     }
     let mut book = Bookkeeping::open(cfg, run_dir, checkpoints, &st)?;
     let node = transport::node("learner")?;
-    let guard = match (cfg.train.algo, cfg.primitive_sac_config().is_some()) {
-        (AlgorithmName::Iql, _) => "--set iql.critic_layer_norm=true",
+    let guard = match (cfg.train.algo, cfg.primitive_agent().is_some()) {
+        (AlgorithmName::Iql, false) => "--set iql.critic_layer_norm=true",
+        (AlgorithmName::Iql, true) => "--set primitive_iql.critic_layer_norm=true",
         (AlgorithmName::Sac, true) => "--set primitive_sac.critic_layer_norm=true",
         (_, true) => "--set primitive_rlpd.critic_layer_norm=true",
         _ => "--set sac.critic_layer_norm=true",
