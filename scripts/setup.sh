@@ -35,7 +35,9 @@ CUDA_RUNTIME_WHEEL=nvidia-cuda-runtime==13.0.96
 CUDA_CUPTI_WHEEL=nvidia-cuda-cupti==13.0.85
 MUJOCO_VERSION=4.0.1
 GYMNASIUM_ROBOTICS_VERSION=1.4.2
-APT_PACKAGES=(g++ pkg-config libhdf5-dev python3-venv)
+# libegl1, libegl-mesa0, libgl1-mesa-dri and ffmpeg: offscreen rendering
+# (`himaq render`: EGL, Mesa's software renderer, the video encoder).
+APT_PACKAGES=(g++ pkg-config libhdf5-dev python3-venv libegl1 libegl-mesa0 libgl1-mesa-dri ffmpeg)
 
 repo=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cache=${HIMAQ_CACHE:-$HOME/.cache/himaq}
@@ -97,7 +99,7 @@ install_apt_packages() {
   local sudo=()
   [ "$(id -u)" -eq 0 ] || sudo=(sudo)
   "${sudo[@]}" apt-get update -qq &&
-    DEBIAN_FRONTEND=noninteractive "${sudo[@]}" apt-get install -y -qq "${missing[@]}" >/dev/null ||
+    DEBIAN_FRONTEND=noninteractive "${sudo[@]}" apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null ||
     die "could not install ${missing[*]}" "apt-get install ${missing[*]}"
 }
 

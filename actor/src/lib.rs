@@ -2,6 +2,7 @@
 
 pub mod assets;
 pub mod bench;
+pub mod clips;
 pub mod env;
 pub mod macro_actor;
 pub mod mujoco;

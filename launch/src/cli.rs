@@ -72,6 +72,12 @@ pub enum Command {
         after_help = "Examples:\n  himaq eval runs/door-rlpd-l2-s1-... --episodes 100\n  himaq eval runs/door-rlpd-l2-s1-... --json --dtw fast    # MAQ's fastdtw\n\nD_random and D_human are computed on first use and cached in <run>/eval/reference.json."
     )]
     Eval(EvalArgs),
+    /// Videos of a run's deterministic episodes (MP4 and GIF), beside the
+    /// test-split human demos re-simulated; writes <run>/render/.
+    #[command(
+        after_help = "Examples:\n  himaq render runs/door-rlpd-l2-s1-... --episodes 3 --human\n  himaq render runs/door-rlpd-l2-s1-... --size 640x480 --camera fixed --out clips/\n\nThe episodes are the first of `himaq eval`'s final seeds; rendering is offscreen (EGL), on a GPU or Mesa's software renderer."
+    )]
+    Render(RenderArgs),
     /// The paper's tables (markdown + CSV) and plots for a set of evaluated runs.
     #[command(
         after_help = "Example:\n  himaq report runs/door-rlpd-l2-s1-... runs/door-rlpd-l2-s10-... --out reports/door\n\nRuns are grouped into agents by task, algorithm and levels; each needs `himaq eval` first."
@@ -194,6 +200,57 @@ pub struct EvalArgs {
     /// A demo file or folder (default: the run's data.demos, HIMAQ_DEMOS, ...).
     #[arg(long)]
     pub demos: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+pub struct RenderArgs {
+    /// A training run's folder.
+    pub run: PathBuf,
+    /// Which policy: the best of the evaluation rounds, the latest, or IQL's
+    /// offline one.
+    #[arg(long, value_enum, default_value_t = CheckpointChoice::Best)]
+    pub checkpoint: CheckpointChoice,
+    /// Agent episodes, on the first of the final evaluation's seeds.
+    #[arg(long, default_value_t = 2)]
+    pub episodes: usize,
+    /// Also the test-split demos re-simulated from their initial states, and
+    /// each agent episode beside one of them.
+    #[arg(long)]
+    pub human: bool,
+    /// Where the clips go (default <run>/render/).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Frame size, WIDTHxHEIGHT, both even (H.264 needs it).
+    #[arg(long, default_value = "480x360", value_parser = parse_size)]
+    pub size: (usize, usize),
+    /// Frames per second of the videos (one frame per env step; door's step is
+    /// 0.01 s of simulated time, so 25 plays at a quarter of real time).
+    #[arg(long, default_value_t = 25, value_parser = clap::value_parser!(u32).range(1..=240))]
+    pub fps: u32,
+    /// A camera the task's model defines (the Adroit models: `vil_camera`,
+    /// the whole table, and `fixed`, closer).
+    #[arg(long, default_value = "vil_camera")]
+    pub camera: String,
+    /// A demo file or folder (default: the run's data.demos, HIMAQ_DEMOS, ...).
+    #[arg(long)]
+    pub demos: Option<PathBuf>,
+}
+
+fn parse_size(text: &str) -> Result<(usize, usize), String> {
+    let (w, h) = text
+        .split_once('x')
+        .ok_or_else(|| format!("`{text}` is not WIDTHxHEIGHT, e.g. 480x360"))?;
+    let parse = |v: &str| -> Result<usize, String> {
+        v.parse()
+            .map_err(|_| format!("`{v}` in `{text}` is not a whole number"))
+    };
+    let (w, h) = (parse(w)?, parse(h)?);
+    if w % 2 == 1 || h % 2 == 1 || !(16..=4096).contains(&w) || !(16..=4096).contains(&h) {
+        return Err(format!(
+            "{w}x{h}: width and height must be even and within 16..4096"
+        ));
+    }
+    Ok((w, h))
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]

@@ -67,6 +67,7 @@ pub fn run(args: &DoctorArgs) -> anyhow::Result<ExitCode> {
         check_iceoryx2(),
         check_shm(Path::new("/dev/shm")),
         check_demos(args.demos.as_deref()),
+        check_rendering(&assets_dir),
     ];
     let failed = checks.iter().any(|check| check.status == Status::Fail);
     if args.json {
@@ -210,6 +211,55 @@ fn check_mujoco(assets_dir: &Result<std::path::PathBuf, assets::AssetsError>) ->
         }
     }
     Check::ok("mujoco", format!("{version}; loaded {}", loaded.join(", ")))
+}
+
+/// Offscreen rendering (`himaq render`): an EGL context, a door frame, and
+/// ffmpeg to encode it. Training does not need it, so a failure only warns.
+fn check_rendering(assets_dir: &Result<std::path::PathBuf, assets::AssetsError>) -> Check {
+    const FIX: &str = "run scripts/setup.sh (it installs Debian's libegl1, libegl-mesa0, libgl1-mesa-dri and ffmpeg)";
+    let Ok(dir) = assets_dir else {
+        return Check::problem(
+            "render",
+            Status::Warn,
+            "no Adroit models to render",
+            SETUP_FIX,
+        );
+    };
+    let frame = (|| -> anyhow::Result<(String, f64)> {
+        let mut env = himaq_actor::env::AdroitEnv::new(Task::Door, dir)?;
+        env.reset(Some(0));
+        let model = env.simulation_mut().model_mut();
+        let mut renderer = mujoco::render::Renderer::new(model, "vil_camera", 64, 48)?;
+        let started = std::time::Instant::now();
+        renderer.render(env.simulation_mut(), "");
+        Ok((renderer.gl_renderer(), started.elapsed().as_secs_f64()))
+    })();
+    let (gl, seconds) = match frame {
+        Ok(done) => done,
+        Err(err) => return Check::problem("render", Status::Warn, format!("{err:#}"), FIX),
+    };
+    let ffmpeg = std::process::Command::new("ffmpeg")
+        .arg("-version")
+        .output();
+    match ffmpeg {
+        Ok(out) if out.status.success() => {
+            let version = String::from_utf8_lossy(&out.stdout);
+            let version = version.lines().next().unwrap_or("ffmpeg").to_string();
+            Check::ok(
+                "render",
+                format!(
+                    "EGL on {gl}, a first door frame in {:.0} ms; {version}",
+                    seconds * 1e3
+                ),
+            )
+        }
+        _ => Check::problem(
+            "render",
+            Status::Warn,
+            format!("EGL on {gl}, but no ffmpeg to write videos"),
+            FIX,
+        ),
+    }
 }
 
 fn check_iceoryx2() -> Check {

@@ -27,11 +27,11 @@ use serde::{Deserialize, Serialize};
 use crate::cli::{CheckpointChoice, DtwChoice, EvalArgs};
 
 /// One rolled-out episode, reduced to what evaluation needs.
-struct Episode {
-    trajectory: Trajectory,
-    episode_return: f64,
-    success_d4rl: bool,
-    success_final: bool,
+pub(crate) struct Episode {
+    pub(crate) trajectory: Trajectory,
+    pub(crate) episode_return: f64,
+    pub(crate) success_d4rl: bool,
+    pub(crate) success_final: bool,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -307,7 +307,7 @@ fn results_stem(choice: CheckpointChoice) -> &'static str {
 
 /// The policy file: `checkpoints/best/` when asked and present, else the latest;
 /// or the offline stage's, which must exist when asked for.
-fn checkpoint(
+pub(crate) fn checkpoint(
     run_dir: &Path,
     choice: CheckpointChoice,
     selected: bool,
@@ -340,7 +340,7 @@ fn checkpoint(
 }
 
 /// Runs `f(0..n)` over `threads` threads, results in index order.
-fn parallel<T: Send>(
+pub(crate) fn parallel<T: Send>(
     n: usize,
     threads: usize,
     f: impl Fn(usize) -> anyhow::Result<T> + Sync,
@@ -370,7 +370,11 @@ fn flatten(rows: Vec<Vec<f64>>) -> Vec<f64> {
     rows.into_iter().flatten().collect()
 }
 
-fn agent_episode(cfg: &TrainConfig, policy_path: &Path, seed: u64) -> anyhow::Result<Episode> {
+pub(crate) fn agent_episode(
+    cfg: &TrainConfig,
+    policy_path: &Path,
+    seed: u64,
+) -> anyhow::Result<Episode> {
     if cfg.train.algo == Algorithm::Bc {
         return cloned_episode(cfg, policy_path, seed);
     }

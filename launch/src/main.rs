@@ -12,9 +12,11 @@ mod doctor;
 mod eval_cmd;
 mod pretrain_cmd;
 mod provenance;
+mod render_cmd;
 mod report_cmd;
 mod supervisor;
 mod train_cmd;
+mod video;
 
 use clap::Parser;
 
@@ -30,6 +32,7 @@ fn main() -> std::process::ExitCode {
         cli::Command::Train(args) => train_cmd::run(&args),
         cli::Command::Control(args) => control_cmd::run(&args),
         cli::Command::Eval(args) => eval_cmd::run(&args),
+        cli::Command::Render(args) => render_cmd::run(&args),
         cli::Command::Report(args) => report_cmd::run(&args),
     };
     match outcome {

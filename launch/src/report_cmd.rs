@@ -101,7 +101,7 @@ impl Training {
     }
 }
 
-fn agent_name(cfg: &TrainConfig) -> String {
+pub(crate) fn agent_name(cfg: &TrainConfig) -> String {
     if cfg.train.algo == config::Algorithm::Bc {
         // No codebook, no RL: the protocol's switches do not reach it.
         return "BC".to_string();

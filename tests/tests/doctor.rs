@@ -30,7 +30,7 @@ fn doctor_is_green_on_a_set_up_machine() {
         .collect();
     assert_eq!(
         names,
-        ["libtorch", "cuda", "assets", "mujoco", "iceoryx2", "shm", "demos"]
+        ["libtorch", "cuda", "assets", "mujoco", "iceoryx2", "shm", "demos", "render"]
     );
     for check in report["checks"].as_array().unwrap() {
         // Demos for three tasks are missing here; a card beside the CPU route
@@ -39,6 +39,12 @@ fn doctor_is_green_on_a_set_up_machine() {
             assert_eq!(check["status"], "ok", "{check}");
         }
     }
+    // Set-up installs EGL, Mesa and ffmpeg: rendering works without a display.
+    let render = detail(&report, "render");
+    assert!(
+        render.contains("EGL on") && render.contains("ffmpeg"),
+        "{render}"
+    );
     let route = detail(&report, "libtorch");
     assert!(
         route.contains("2.13.0 cpu route") || route.contains("2.13.0 cuda route"),

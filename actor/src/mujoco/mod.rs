@@ -8,6 +8,7 @@
 pub mod bindings;
 
 mod model;
+pub mod render;
 mod simulation;
 
 use std::ffi::CStr;

@@ -25,6 +25,7 @@ pub enum ObjectKind {
     Actuator,
     Sensor,
     Geom,
+    Camera,
 }
 
 impl ObjectKind {
@@ -36,6 +37,7 @@ impl ObjectKind {
             ObjectKind::Actuator => mj::mjtObj::mjOBJ_ACTUATOR,
             ObjectKind::Sensor => mj::mjtObj::mjOBJ_SENSOR,
             ObjectKind::Geom => mj::mjtObj::mjOBJ_GEOM,
+            ObjectKind::Camera => mj::mjtObj::mjOBJ_CAMERA,
         }
     }
 
@@ -47,6 +49,7 @@ impl ObjectKind {
             ObjectKind::Actuator => "actuator",
             ObjectKind::Sensor => "sensor",
             ObjectKind::Geom => "geom",
+            ObjectKind::Camera => "camera",
         }
     }
 }
