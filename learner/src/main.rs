@@ -145,10 +145,7 @@ fn primitive_sac_agent(
     device: tch::Device,
 ) -> anyhow::Result<(Replay, Box<dyn algos::Algorithm>)> {
     let task = cfg.run.task;
-    tch::manual_seed(cfg.run.seed as i64);
-    let policy =
-        PolicyNet::tanh_gaussian(task.obs_dim(), task.act_dim(), cfg.train.hidden_dim, device);
-    himaq_common::nets::initialise(&policy.vs, cfg.run.init);
+    let policy = primitive_policy(cfg, device);
     let (human, human_fraction) = if cfg.train.algo == Algorithm::Rlpd {
         let (loaded, train, source) = train_split(cfg)?;
         let human = human_data::primitive_transitions(
@@ -182,10 +179,7 @@ fn primitive_iql_agent(
     device: tch::Device,
 ) -> anyhow::Result<(Replay, Box<dyn algos::Algorithm>)> {
     let task = cfg.run.task;
-    tch::manual_seed(cfg.run.seed as i64);
-    let head = PolicyHead::primitive(cfg.train.algo, task.act_dim());
-    let mut policy = PolicyNet::with_head(task.obs_dim(), head, cfg.train.hidden_dim, device);
-    himaq_common::nets::initialise(&policy.vs, cfg.run.init);
+    let mut policy = primitive_policy(cfg, device);
     let (loaded, train, source) = train_split(cfg)?;
     let human =
         human_data::primitive_transitions(&loaded, &train, (task.obs_dim(), task.act_dim()), None)?;
@@ -199,6 +193,17 @@ fn primitive_iql_agent(
     policy.set_input_moments(&shift, &scale);
     let algo = ContinuousIql::new(primitive, cfg.train.gamma, policy, cfg.run.init, device);
     Ok((human, Box::new(algo)))
+}
+
+/// The algorithm's policy over primitive actions, its initial weights from the
+/// run seed (a resumed run loads them).
+fn primitive_policy(cfg: &TrainConfig, device: tch::Device) -> PolicyNet {
+    let task = cfg.run.task;
+    tch::manual_seed(cfg.run.seed as i64);
+    let head = PolicyHead::primitive(cfg.train.algo, task.act_dim());
+    let policy = PolicyNet::with_head(task.obs_dim(), head, cfg.train.hidden_dim, device);
+    himaq_common::nets::initialise(&policy.vs, cfg.run.init);
+    policy
 }
 
 fn log_primitive_transitions(human: &Replay, train: &[usize], source: &demos::DemoSource) {

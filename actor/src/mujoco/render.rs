@@ -38,7 +38,6 @@ type Config = *mut c_void;
 type Context = *mut c_void;
 type Int = i32;
 const NONE: Int = 0x3038;
-const SUCCESS: Int = 0x3000;
 const RED_SIZE: Int = 0x3024;
 const GREEN_SIZE: Int = 0x3023;
 const BLUE_SIZE: Int = 0x3022;
@@ -221,8 +220,6 @@ impl GlContext {
         if unsafe { (egl.make_current)(display, ptr::null_mut(), ptr::null_mut(), context) } == 0 {
             return Err(egl.error("eglMakeCurrent"));
         }
-        // SAFETY: no arguments; clears the error state after the calls above.
-        let _ = unsafe { (egl.get_error)() } == SUCCESS;
         Ok(Self {
             egl,
             display,
@@ -265,7 +262,8 @@ pub struct Renderer {
     option: mj::mjvOption,
     scene: Box<mj::mjvScene>,
     context: Box<mj::mjrContext>,
-    // Dropped last: MuJoCo's context frees OpenGL objects in it.
+    /// Released after `drop` has freed MuJoCo's OpenGL objects, which need it
+    /// current.
     gl: GlContext,
 }
 
@@ -401,6 +399,5 @@ impl Drop for Renderer {
             mj::mjr_freeContext(self.context.as_mut());
             mj::mjv_freeScene(self.scene.as_mut());
         }
-        let _ = &self.gl;
     }
 }

@@ -25,13 +25,14 @@ use std::collections::HashMap;
 use himaq_common::config::{ContinuousIqlConfig, NetworkInit};
 use himaq_common::nets::mlp;
 use himaq_common::policy::PolicyNet;
-use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use tch::nn::{self, Module};
 use tch::{Device, Kind, TchError, Tensor};
 
 use super::networks::CriticEnsemble;
-use super::{counter, load_named_state, named_state, Algorithm, Data, UpdateStats};
+use super::{
+    counter, load_named_state, named_state, sample_uniform_over_both, Algorithm, Data, UpdateStats,
+};
 use crate::optim::{soft_update, Adam};
 use crate::replay::Batch;
 
@@ -98,20 +99,8 @@ impl ContinuousIql {
     /// Uniform over the human data and the online replay together (iql.py keeps
     /// both in one buffer).
     fn sample(&self, data: &Data<'_>, rng: &mut ChaCha8Rng) -> Option<Batch> {
-        let n = self.cfg.batch_size;
-        let (human, online) = (data.human.len(), data.online.len());
-        if human + online < n {
-            return None;
-        }
-        let from_human = (0..n)
-            .filter(|_| rng.gen_range(0..human + online) < human)
-            .count();
-        let human_rows = data.human.sample_indices(from_human, rng);
-        let online_rows = data.online.sample_indices(n - from_human, rng);
-        Some(Batch::gather(
-            &[(data.human, &human_rows), (data.online, &online_rows)],
-            self.actor.vs.device(),
-        ))
+        let device = self.actor.vs.device();
+        sample_uniform_over_both(data, self.cfg.batch_size, rng, device)
     }
 
     fn actor_learning_rate(&self, step: u64) -> f64 {

@@ -35,13 +35,15 @@ use std::collections::HashMap;
 
 use himaq_common::config::{IqlConfig, IqlOptimizer, NetworkInit};
 use himaq_common::policy::PolicyNet;
-use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use tch::nn::{self, Module};
 use tch::{Device, Kind, TchError, Tensor};
 
 use super::behaviour_prior::{kl_from_prior, BehaviourPrior, PriorFit};
-use super::{counter, load_variables, named_variables, Algorithm, Data, UpdateStats};
+use super::{
+    counter, load_variables, named_variables, sample_uniform_over_both, Algorithm, Data,
+    UpdateStats,
+};
 use crate::optim::{soft_update, Adam};
 use crate::parallel::join;
 use crate::replay::{Batch, Replay};
@@ -224,19 +226,7 @@ impl Iql {
         if self.cfg.shared_replay {
             return (data.online.len() >= n).then(|| data.online.sample(n, rng, device));
         }
-        let (human, online) = (data.human.len(), data.online.len());
-        if human + online < n {
-            return None;
-        }
-        let from_human = (0..n)
-            .filter(|_| rng.gen_range(0..human + online) < human)
-            .count();
-        let human_rows = data.human.sample_indices(from_human, rng);
-        let online_rows = data.online.sample_indices(n - from_human, rng);
-        Some(Batch::gather(
-            &[(data.human, &human_rows), (data.online, &online_rows)],
-            device,
-        ))
+        sample_uniform_over_both(data, n, rng, device)
     }
 
     /// One IQL step on a batch (with the prior's KL term once it is fitted).

@@ -21,6 +21,7 @@ mod tests;
 use std::collections::HashMap;
 
 use himaq_common::policy::PolicyNet;
+use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use tch::{TchError, Tensor};
 
@@ -32,6 +33,30 @@ pub struct Data<'a> {
     pub online: &'a Replay,
     /// Relabelled human windows (empty for SAC).
     pub human: &'a Replay,
+}
+
+/// A batch of `n` rows drawn uniformly over the human data and the online
+/// replay together (each row from the human data with probability
+/// |human| / (|human| + |online|)); None while both hold fewer than `n`.
+pub(crate) fn sample_uniform_over_both(
+    data: &Data<'_>,
+    n: usize,
+    rng: &mut ChaCha8Rng,
+    device: tch::Device,
+) -> Option<Batch> {
+    let (human, online) = (data.human.len(), data.online.len());
+    if human + online < n {
+        return None;
+    }
+    let from_human = (0..n)
+        .filter(|_| rng.gen_range(0..human + online) < human)
+        .count();
+    let human_rows = data.human.sample_indices(from_human, rng);
+    let online_rows = data.online.sample_indices(n - from_human, rng);
+    Some(Batch::gather(
+        &[(data.human, &human_rows), (data.online, &online_rows)],
+        device,
+    ))
 }
 
 /// Named figures of one update (losses, Q estimates, entropy), for metrics.
