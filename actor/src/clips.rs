@@ -4,10 +4,11 @@
 //! deterministic, so replaying an evaluation episode's actions from its seed
 //! retraces the episode itself.
 
-use crate::env::{AdroitEnv, EnvError, EnvState};
+use crate::env::{AdroitEnv, EnvError, EnvState, EpisodeEnd};
 use crate::mujoco::render::{Frame, Renderer};
 
-/// Where an episode starts.
+/// Where an episode starts, which also says where it ends: an agent's episode
+/// at the env's end (terminal or time limit), a demo at its last action.
 #[derive(Debug, Clone, Copy)]
 pub enum Start<'a> {
     /// `AdroitEnv::reset(Some(seed))`, as evaluation episodes start.
@@ -61,8 +62,14 @@ fn play(
         let step = env.step(action)?;
         goal.push(step.goal_achieved);
         frame(env, goal.len(), step.goal_achieved);
-        // Terminated, time limit, or unstable physics: the episode is over.
-        if step.end.is_some() {
+        // An agent's episode ends as evaluation ended it; a demo plays to its
+        // last action, as re-simulation does (`resimulate`), unless the
+        // physics blows up.
+        let over = match start {
+            Start::Seed(_) => step.end.is_some(),
+            Start::State(_) => matches!(step.end, Some(EpisodeEnd::Unstable(_))),
+        };
+        if over {
             break;
         }
     }

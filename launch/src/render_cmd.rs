@@ -12,7 +12,7 @@ use std::time::Instant;
 use anyhow::Context;
 use himaq_actor::assets;
 use himaq_actor::clips::{self, Clip, Start};
-use himaq_actor::env::AdroitEnv;
+use himaq_actor::env::{AdroitEnv, EnvState};
 use himaq_actor::mujoco::render::{Frame, Renderer};
 use himaq_actor::resimulate;
 use himaq_common::config::{self, Algorithm, TrainConfig};
@@ -41,8 +41,9 @@ struct ClipRecord {
 
 /// The renderer, its env and the time spent rendering.
 struct Studio {
-    env: AdroitEnv,
+    // Before the env: MuJoCo's scene is freed before the model it was made for.
     renderer: Renderer,
+    env: AdroitEnv,
     frames: usize,
     seconds: f64,
 }
@@ -64,7 +65,6 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<ExitCode> {
     anyhow::ensure!(args.episodes > 0, "--episodes must be at least 1");
     tch::set_num_threads(1);
     let out = args.out.clone().unwrap_or_else(|| run_dir.join("render"));
-    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let task = cfg.run.task;
     let selected = cfg.train.algo != Algorithm::Bc;
     let (policy_path, which) = crate::eval_cmd::checkpoint(run_dir, args.checkpoint, selected)?;
@@ -78,11 +78,17 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<ExitCode> {
     )
     .context("offscreen rendering (himaq doctor checks it)")?;
     let mut studio = Studio {
-        env,
         renderer,
+        env,
         frames: 0,
         seconds: 0.0,
     };
+    // Every demo to show is checked before anything is rendered.
+    let humans = match args.human {
+        true => human_demos(args, &cfg, args.episodes)?,
+        false => Vec::new(),
+    };
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let agent = format!(
         "{} seed {}",
         crate::report_cmd::agent_name(&cfg),
@@ -122,11 +128,13 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<ExitCode> {
             success_d4rl: Some(clip.success_d4rl),
             frames: clip.frames.len(),
         });
-        agent_clips.push(clip);
+        // Only the clips a demo will stand beside are kept (a 480x360 clip
+        // is about 100 MB).
+        if i < humans.len() {
+            agent_clips.push(clip);
+        }
     }
-    if args.human {
-        records.extend(human_clips(args, &cfg, &mut studio, &agent_clips, &out)?);
-    }
+    records.extend(human_clips(args, &humans, &mut studio, &agent_clips, &out)?);
     let fps = studio.frames as f64 / studio.seconds.max(1e-9);
     let manifest = serde_json::json!({
         "run": run_dir, "task": task.name(), "agent": agent, "policy": which,
@@ -147,15 +155,22 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// The test split's demos re-simulated (as many as there are agent episodes,
-/// in split order), and each agent episode beside the demo of its index.
-fn human_clips(
+/// A test-split demo to re-simulate: its index, start and clipped actions.
+struct HumanDemo {
+    episode: usize,
+    start: EnvState,
+    actions: Vec<f64>,
+    /// Who made it ("human", or "expert (DAPG policy)" for recorded demos).
+    who: &'static str,
+}
+
+/// The first `count` demos of the run's test split, each with the state it
+/// starts from (an error naming the demo when it has none).
+fn human_demos(
     args: &RenderArgs,
     cfg: &TrainConfig,
-    studio: &mut Studio,
-    agent_clips: &[Clip],
-    out: &Path,
-) -> anyhow::Result<Vec<ClipRecord>> {
+    count: usize,
+) -> anyhow::Result<Vec<HumanDemo>> {
     let task = cfg.run.task;
     let source = demos::locate(task, args.demos.as_deref().or(cfg.data.demos.as_deref()))?;
     let loaded = demos::load(&source, task)?;
@@ -164,22 +179,43 @@ fn human_clips(
         .with_context(|| format!("the demos in {}", source.path.display()))?;
     let origin = demos::DemoOrigin::of_set(&loaded)
         .map_err(|mixed| anyhow::anyhow!("{}: {mixed}", source.path.display()))?;
-    let who = origin.label();
-    let mut records = Vec::new();
-    for (i, &episode) in test.iter().take(agent_clips.len()).enumerate() {
+    let mut chosen = Vec::new();
+    for &episode in test.iter().take(count) {
         let demo = &loaded[episode];
         let init = demo.init_state.as_ref().with_context(|| {
-            format!("demo {episode} has no init_state_dict to re-simulate from")
+            format!(
+                "demo {episode} of {} has no init_state_dict to re-simulate from",
+                source.path.display()
+            )
         })?;
-        let state = resimulate::initial_state(task, episode, init)?;
-        let actions: Vec<f64> = demo
-            .actions
-            .data
-            .iter()
-            .map(|a| a.clamp(-1.0, 1.0))
-            .collect();
+        chosen.push(HumanDemo {
+            episode,
+            start: resimulate::initial_state(task, episode, init)?,
+            actions: demo
+                .actions
+                .data
+                .iter()
+                .map(|a| a.clamp(-1.0, 1.0))
+                .collect(),
+            who: origin.label(),
+        });
+    }
+    Ok(chosen)
+}
+
+/// Each demo re-simulated, and agent episode i beside demo i.
+fn human_clips(
+    args: &RenderArgs,
+    humans: &[HumanDemo],
+    studio: &mut Studio,
+    agent_clips: &[Clip],
+    out: &Path,
+) -> anyhow::Result<Vec<ClipRecord>> {
+    let mut records = Vec::new();
+    for (i, human) in humans.iter().enumerate() {
+        let (who, episode) = (human.who, human.episode);
         let label = format!("{who}\ndemo {episode}");
-        let clip = studio.render(Start::State(&state), &actions, &label)?;
+        let clip = studio.render(Start::State(&human.start), &human.actions, &label)?;
         let stem = format!("human-{episode}");
         let files = write_clip(out, &stem, &clip.frames, args.fps)?;
         records.push(ClipRecord {

@@ -184,12 +184,8 @@ fn primitive_iql_agent(
     let human =
         human_data::primitive_transitions(&loaded, &train, (task.obs_dim(), task.act_dim()), None)?;
     log_primitive_transitions(&human, &train, &source);
-    let observations: Vec<&[f64]> = train
-        .iter()
-        .flat_map(|&episode| loaded[episode].observations.rows())
-        .collect();
     let (shift, scale) =
-        continuous_iql::state_moments(&observations, task.obs_dim(), primitive.normalize_states);
+        continuous_iql::state_moments(&human.states, task.obs_dim(), primitive.normalize_states);
     policy.set_input_moments(&shift, &scale);
     let algo = ContinuousIql::new(primitive, cfg.train.gamma, policy, cfg.run.init, device);
     Ok((human, Box::new(algo)))

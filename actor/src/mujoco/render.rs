@@ -57,7 +57,6 @@ struct Egl {
     get_proc_address: unsafe extern "C" fn(*const c_char) -> *mut c_void,
     get_error: unsafe extern "C" fn() -> Int,
     initialize: unsafe extern "C" fn(Display, *mut Int, *mut Int) -> u32,
-    terminate: unsafe extern "C" fn(Display) -> u32,
     choose_config: unsafe extern "C" fn(Display, *const Int, *mut Config, Int, *mut Int) -> u32,
     bind_api: unsafe extern "C" fn(u32) -> u32,
     create_context: unsafe extern "C" fn(Display, Config, Context, *const Int) -> Context,
@@ -101,7 +100,6 @@ impl Egl {
             get_proc_address: symbol!("eglGetProcAddress"),
             get_error: symbol!("eglGetError"),
             initialize: symbol!("eglInitialize"),
-            terminate: symbol!("eglTerminate"),
             choose_config: symbol!("eglChooseConfig"),
             bind_api: symbol!("eglBindAPI"),
             create_context: symbol!("eglCreateContext"),
@@ -228,6 +226,16 @@ impl GlContext {
     }
 }
 
+impl GlContext {
+    /// Makes this context the thread's current one (another renderer's may be).
+    fn make_current(&self) {
+        // SAFETY: display and context are this context's, alive until drop.
+        unsafe {
+            (self.egl.make_current)(self.display, ptr::null_mut(), ptr::null_mut(), self.context);
+        }
+    }
+}
+
 impl Drop for GlContext {
     fn drop(&mut self) {
         // SAFETY: the handles were made by this context and are released once.
@@ -239,8 +247,9 @@ impl Drop for GlContext {
                 ptr::null_mut(),
             );
             (self.egl.destroy_context)(self.display, self.context);
-            (self.egl.terminate)(self.display);
         }
+        // The display is not terminated: EGL shares one per platform and
+        // device across the process, and another renderer may be using it.
     }
 }
 
@@ -256,6 +265,8 @@ pub struct Frame {
 /// OpenGL context, which is current on the thread that made it: make, use and
 /// drop a renderer on one thread.
 pub struct Renderer {
+    /// The model the scene and context were made for.
+    model: *const mj::mjModel,
     width: usize,
     height: usize,
     camera: mj::mjvCamera,
@@ -310,6 +321,7 @@ impl Renderer {
             }
             mj::mjr_setBuffer(mj::mjtFramebuffer_::mjFB_OFFSCREEN as i32, context.as_mut());
             Ok(Self {
+                model: model.raw(),
                 width,
                 height,
                 camera: cam,
@@ -348,9 +360,21 @@ impl Renderer {
             width: self.width as i32,
             height: self.height as i32,
         };
-        let caption = CString::new(caption.replace('\0', " ")).expect("no NUL bytes left");
+        // MuJoCo's overlay holds lines of fewer than 500 bytes.
+        let caption: String = caption
+            .replace('\0', " ")
+            .lines()
+            .map(|line| line.chars().take(200).collect::<String>())
+            .collect::<Vec<_>>()
+            .join("\n");
+        let caption = CString::new(caption).expect("no NUL bytes left");
         let mut rgb = vec![0u8; 3 * self.width * self.height];
         let model: *const mj::mjModel = sim.model().raw();
+        assert_eq!(
+            model, self.model,
+            "a renderer draws the model it was made for"
+        );
+        self.gl.make_current();
         // SAFETY: model and data belong to `sim`; the scene and context were
         // made for this model; rgb holds width x height x 3 bytes.
         unsafe {
@@ -394,6 +418,7 @@ impl Renderer {
 
 impl Drop for Renderer {
     fn drop(&mut self) {
+        self.gl.make_current();
         // SAFETY: made in `new`, freed once, while the OpenGL context is current.
         unsafe {
             mj::mjr_freeContext(self.context.as_mut());

@@ -257,26 +257,24 @@ pub fn cosine_learning_rate(base: f64, step: u64, period: u64) -> f64 {
 
 /// The moments IQL's networks normalise states with: per dimension, the mean
 /// and the (population) standard deviation plus [`STATE_STD_EPSILON`] of
-/// `observations` (rows of `obs_dim`), or 0 and 1 when `normalize` is off.
-pub fn state_moments(
-    observations: &[&[f64]],
-    obs_dim: usize,
-    normalize: bool,
-) -> (Vec<f32>, Vec<f32>) {
-    if !normalize || observations.is_empty() {
+/// `states` (rows of `obs_dim`, the offline data's s_t, as iql.py's dataset
+/// `observations`), or 0 and 1 when `normalize` is off.
+pub fn state_moments(states: &[f32], obs_dim: usize, normalize: bool) -> (Vec<f32>, Vec<f32>) {
+    let rows = states.len() / obs_dim.max(1);
+    if !normalize || rows == 0 {
         return (vec![0.0; obs_dim], vec![1.0; obs_dim]);
     }
-    let n = observations.len() as f64;
+    let n = rows as f64;
     let mut mean = vec![0.0f64; obs_dim];
-    for row in observations {
-        for (m, x) in mean.iter_mut().zip(row.iter()) {
-            *m += x / n;
+    for row in states.chunks_exact(obs_dim) {
+        for (m, &x) in mean.iter_mut().zip(row) {
+            *m += f64::from(x) / n;
         }
     }
     let mut var = vec![0.0f64; obs_dim];
-    for row in observations {
-        for ((v, x), m) in var.iter_mut().zip(row.iter()).zip(&mean) {
-            *v += (x - m).powi(2) / n;
+    for row in states.chunks_exact(obs_dim) {
+        for ((v, &x), m) in var.iter_mut().zip(row).zip(&mean) {
+            *v += (f64::from(x) - m).powi(2) / n;
         }
     }
     (

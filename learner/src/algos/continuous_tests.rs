@@ -269,7 +269,7 @@ fn the_actor_schedule_is_pytorchs_cosine_annealing() {
 
 #[test]
 fn state_moments_are_the_mean_and_the_std_plus_epsilon() {
-    let rows: [&[f64]; 4] = [&[1.0, 5.0], &[3.0, 5.0], &[1.0, 5.0], &[3.0, 5.0]];
+    let rows = [1.0, 5.0, 3.0, 5.0, 1.0, 5.0, 3.0, 5.0];
     let (mean, scale) = continuous_iql::state_moments(&rows, 2, true);
     assert_eq!(mean, [2.0, 5.0]);
     assert_eq!(scale, [1.0 + 1e-3, 1e-3].map(|v: f64| v as f32));
