@@ -56,7 +56,7 @@ fn run(args: &Args, cfg: &TrainConfig, stop: &Arc<AtomicBool>) -> anyhow::Result
     let env = AdroitEnv::new(task, &assets::locate(cfg.data.assets.as_deref())?)?;
     let (codebook, policy) = himaq_actor::rollout::acting_parts(cfg)?;
     let what = match codebook {
-        Some(_) => format!("{} codes", policy.codes),
+        Some(_) => format!("{} codes", policy.codes()),
         None => format!("{}-dimensional primitive actions", task.act_dim()),
     };
     let shape = RunShape::for_run(cfg)?;

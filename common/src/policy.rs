@@ -76,8 +76,6 @@ pub struct PolicyNet {
     net: nn::Sequential,
     pub head: PolicyHead,
     state_free: Option<StateFreeGaussian>,
-    /// The codes it chooses among (0 for a Gaussian head).
-    pub codes: usize,
     pub obs_dim: usize,
     pub hidden: usize,
 }
@@ -96,10 +94,6 @@ impl PolicyNet {
     pub fn with_head(obs_dim: usize, head: PolicyHead, hidden: usize, device: Device) -> Self {
         let vs = nn::VarStore::new(device);
         let net = mlp(vs.root(), obs_dim, hidden, head.outputs(), false);
-        let codes = match head {
-            PolicyHead::Codes(codes) => codes,
-            PolicyHead::TanhGaussian(_) | PolicyHead::TanhMeanGaussian(_) => 0,
-        };
         let state_free = match head {
             PolicyHead::TanhMeanGaussian(act_dim) => {
                 let root = vs.root();
@@ -116,9 +110,16 @@ impl PolicyNet {
             net,
             head,
             state_free,
-            codes,
             obs_dim,
             hidden,
+        }
+    }
+
+    /// The codes it chooses among (0 for a Gaussian head).
+    pub fn codes(&self) -> usize {
+        match self.head {
+            PolicyHead::Codes(codes) => codes,
+            PolicyHead::TanhGaussian(_) | PolicyHead::TanhMeanGaussian(_) => 0,
         }
     }
 
@@ -144,7 +145,7 @@ impl PolicyNet {
     }
 
     /// States as the network reads them: normalised by IQL's Gaussian's
-    /// moments, as they are for every other head. IQL's critics read the same.
+    /// moments, unchanged for the other heads. IQL's critics read the same.
     pub fn normalised(&self, obs: &Tensor) -> Tensor {
         match &self.state_free {
             Some(parts) => (obs - &parts.shift) / &parts.scale,
@@ -234,8 +235,7 @@ impl PolicyNet {
         );
         let (mean, log_std) = self.mean_and_log_std(obs);
         let u = &mean + log_std.exp() * noise;
-        let gaussian = (noise.square() * -0.5 - &log_std - 0.5 * (2.0 * std::f64::consts::PI).ln())
-            .sum_dim_intlist(1, false, Kind::Float);
+        let gaussian = gaussian_log_density(noise, &log_std);
         let squash = ((&u * -2.0).softplus() + &u - std::f64::consts::LN_2) * 2.0;
         let log_prob = gaussian + squash.sum_dim_intlist(1, false, Kind::Float);
         (u.tanh(), log_prob)
@@ -249,12 +249,7 @@ impl PolicyNet {
             "the log-likelihood of given actions is IQL's Gaussian's"
         );
         let (mean, log_std) = self.mean_and_log_std(obs);
-        let z = (actions - &mean) / log_std.exp();
-        (z.square() * -0.5 - &log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist(
-            1,
-            false,
-            Kind::Float,
-        )
+        gaussian_log_density(&((actions - &mean) / log_std.exp()), &log_std)
     }
 
     /// A primitive action for one observation: the Gaussian's mode when
@@ -325,6 +320,16 @@ impl PolicyNet {
         }
         weights.len() - 1
     }
+}
+
+/// sum_j log N(x_j; mu_j, sigma_j) (B) from the standardised z = (x - mu) / sigma
+/// and ln sigma (B x act_dim each).
+fn gaussian_log_density(z: &Tensor, log_std: &Tensor) -> Tensor {
+    (z.square() * -0.5 - log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist(
+        1,
+        false,
+        Kind::Float,
+    )
 }
 
 /// `n` independent standard normal draws from `rng` (Box-Muller), so that the
@@ -404,7 +409,7 @@ mod tests {
     fn gaussian_actions_are_in_range_and_the_mean_when_deterministic() {
         let policy = PolicyNet::tanh_gaussian(4, 2, 8, Device::Cpu);
         assert_eq!(policy.act_dim(), 2);
-        assert_eq!(policy.codes, 0);
+        assert_eq!(policy.codes(), 0);
         assert_eq!(policy.param_count(), 4 * 8 + 8 + 8 * 8 + 8 + 8 * 4 + 4);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
         let obs = [0.1, -0.2, 0.3, 0.0];

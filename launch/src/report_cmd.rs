@@ -106,19 +106,18 @@ pub(crate) fn agent_name(cfg: &TrainConfig) -> String {
         // No codebook, no RL: the protocol's switches do not reach it.
         return "BC".to_string();
     }
-    match cfg.primitive_agent() {
-        Some(config::PrimitiveAgent::Sac(primitive)) => {
-            let reference = match cfg.train.algo {
-                config::Algorithm::Rlpd => config::ContinuousSacConfig::rlpd(),
-                _ => config::ContinuousSacConfig::sac(),
-            };
-            return primitive_agent_name(cfg.train.algo, primitive, &reference);
+    // The reference is the same agent's section with its defaults.
+    let mut defaults = TrainConfig::default();
+    defaults.train.algo = cfg.train.algo;
+    defaults.train.actions = cfg.train.actions;
+    match (cfg.primitive_agent(), defaults.primitive_agent()) {
+        (Some(config::PrimitiveAgent::Sac(ours)), Some(config::PrimitiveAgent::Sac(reference))) => {
+            return primitive_agent_name(cfg.train.algo, ours, reference);
         }
-        Some(config::PrimitiveAgent::Iql(primitive)) => {
-            let reference = config::ContinuousIqlConfig::default();
-            return primitive_agent_name(cfg.train.algo, primitive, &reference);
+        (Some(config::PrimitiveAgent::Iql(ours)), Some(config::PrimitiveAgent::Iql(reference))) => {
+            return primitive_agent_name(cfg.train.algo, ours, reference);
         }
-        None => {}
+        _ => {}
     }
     let base = if cfg.codebook.levels == 2 {
         "HiMAQ"

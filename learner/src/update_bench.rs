@@ -1,9 +1,9 @@
 //! `himaq bench learner`: gradient updates per second of each RL algorithm on
 //! replay of the real shapes (door: 39-dim states, 64 subaction codes, 28-dim
 //! primitive actions), the learner's own code path without actors, so its speed
-//! is seen apart from the runtime's. For the agents over primitive actions an
-//! update is one critic step: updates/s over env steps/s is the UTD ratio a
-//! machine affords.
+//! is seen apart from the runtime's. For RLPD and SAC over primitive actions an
+//! update is one critic step (updates/s over env steps/s is the UTD ratio a
+//! machine affords); for IQL over primitive actions, one step of every network.
 
 use std::time::Instant;
 
@@ -55,14 +55,18 @@ impl Variant {
         Variant::PrimitiveIql,
     ];
 
-    /// Whether the variant's update has the two-thread and fused switches
-    /// (the updates over primitive actions run serially with the fused
-    /// optimizer).
-    pub fn has_update_switches(self) -> bool {
-        !matches!(
+    /// Whether the variant acts with primitive actions (its replay holds them).
+    pub fn over_primitive_actions(self) -> bool {
+        matches!(
             self,
             Variant::PrimitiveRlpd | Variant::PrimitiveSac | Variant::PrimitiveIql
         )
+    }
+
+    /// Whether the variant's update has the two-thread and fused switches (the
+    /// updates over primitive actions run serially with the fused optimizer).
+    pub fn has_update_switches(self) -> bool {
+        !self.over_primitive_actions()
     }
 
     pub fn name(self) -> &'static str {
@@ -221,10 +225,10 @@ pub fn updates_per_second(
     } = setup;
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     tch::manual_seed(0);
-    let act_dim = if variant.has_update_switches() {
-        0
-    } else {
+    let act_dim = if variant.over_primitive_actions() {
         dims.act_dim
+    } else {
+        0
     };
     let online = random_replay(10_000, dims.obs_dim, dims.codes, act_dim, &mut rng);
     let human = random_replay(5_000, dims.obs_dim, dims.codes, act_dim, &mut rng);

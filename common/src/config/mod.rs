@@ -208,6 +208,20 @@ impl TrainConfig {
         }
     }
 
+    /// The config section of the algorithm's hyperparameters: `sac` (RLPD and
+    /// SAC over codes), `iql`, `bc`, or `primitive_rlpd` / `primitive_sac` /
+    /// `primitive_iql`.
+    pub fn algorithm_section(&self) -> &'static str {
+        match (self.train.algo, self.train.actions) {
+            (Algorithm::Bc, _) => "bc",
+            (Algorithm::Rlpd, ActionSpace::Primitive) => "primitive_rlpd",
+            (Algorithm::Sac, ActionSpace::Primitive) => "primitive_sac",
+            (Algorithm::Iql, ActionSpace::Primitive) => "primitive_iql",
+            (Algorithm::Rlpd | Algorithm::Sac, ActionSpace::Codes) => "sac",
+            (Algorithm::Iql, ActionSpace::Codes) => "iql",
+        }
+    }
+
     /// What a time-limit end is to the critics.
     pub fn time_limit(&self) -> TimeLimitEnd {
         match self.primitive_agent() {

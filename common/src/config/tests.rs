@@ -393,6 +393,8 @@ fn the_primitive_sections_keep_their_own_defaults_under_overrides() {
     assert_eq!(iql.online_replay_capacity(), 1_000_000);
     assert_eq!(iql.time_limit(), TimeLimitEnd::Bootstrap);
     assert_eq!(iql.agent_kind(), "iql-primitive");
+    assert_eq!(iql.algorithm_section(), "primitive_iql");
+    assert_eq!(TrainConfig::default().algorithm_section(), "sac");
     assert!(iql.primitive_sac_config().is_none());
     let err = resolve::<TrainConfig>(None, &["primitive_iql.expectile=1.5".into()]).unwrap_err();
     assert!(err.to_string().contains("primitive_iql.expectile"), "{err}");

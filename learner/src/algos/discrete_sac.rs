@@ -64,7 +64,7 @@ impl DiscreteSac {
         init: NetworkInit,
         device: Device,
     ) -> Self {
-        let (obs_dim, codes) = (actor.obs_dim, actor.codes);
+        let (obs_dim, codes) = (actor.obs_dim, actor.codes());
         let hidden = actor.hidden;
         let make_critics = || {
             CriticEnsemble::new(

@@ -130,7 +130,7 @@ impl Iql {
         init: NetworkInit,
         device: Device,
     ) -> Self {
-        let (obs_dim, codes, hidden) = (policy.obs_dim, policy.codes, policy.hidden);
+        let (obs_dim, codes, hidden) = (policy.obs_dim, policy.codes(), policy.hidden);
         let layer_norm = cfg.critic_layer_norm;
         let critics = TwinQ::new(obs_dim, codes, hidden, layer_norm, device);
         himaq_common::nets::initialise(&critics.vs, init);

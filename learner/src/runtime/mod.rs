@@ -128,13 +128,7 @@ pub fn run(
     }
     let mut book = Bookkeeping::open(cfg, run_dir, checkpoints, &st)?;
     let node = transport::node("learner")?;
-    let guard = match (cfg.train.algo, cfg.primitive_agent().is_some()) {
-        (AlgorithmName::Iql, false) => "--set iql.critic_layer_norm=true",
-        (AlgorithmName::Iql, true) => "--set primitive_iql.critic_layer_norm=true",
-        (AlgorithmName::Sac, true) => "--set primitive_sac.critic_layer_norm=true",
-        (_, true) => "--set primitive_rlpd.critic_layer_norm=true",
-        _ => "--set sac.critic_layer_norm=true",
-    };
+    let guard = format!("--set {}.critic_layer_norm=true", cfg.algorithm_section());
     let mut watch = ValueWatch::new(human, cfg.train.gamma, guard, algo.policy().vs.device());
 
     let data = Data {

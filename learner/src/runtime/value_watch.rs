@@ -26,7 +26,7 @@ pub struct ValueWatch {
     largest_reward: f64,
     gamma: f64,
     /// The `--set` that guards this algorithm's critics, for the warning.
-    guard: &'static str,
+    guard: String,
     warned: bool,
 }
 
@@ -39,7 +39,7 @@ pub struct HumanValues {
 }
 
 impl ValueWatch {
-    pub fn new(human: &Replay, gamma: f64, guard: &'static str, device: Device) -> Self {
+    pub fn new(human: &Replay, gamma: f64, guard: String, device: Device) -> Self {
         let probe = (!human.is_empty()).then(|| {
             let n = human.len().min(PROBE_WINDOWS);
             let indices: Vec<usize> = (0..n).map(|i| i * human.len() / n).collect();
