@@ -36,8 +36,10 @@ CUDA_CUPTI_WHEEL=nvidia-cuda-cupti==13.0.85
 MUJOCO_VERSION=4.0.1
 GYMNASIUM_ROBOTICS_VERSION=1.4.2
 # libegl1, libegl-mesa0, libgl1-mesa-dri and ffmpeg: offscreen rendering
-# (`himaq render`: EGL, Mesa's software renderer, the video encoder).
-APT_PACKAGES=(g++ pkg-config libhdf5-dev python3-venv libegl1 libegl-mesa0 libgl1-mesa-dri ffmpeg)
+# (`himaq render`: EGL, Mesa's software renderer, the video encoder);
+# chromium and chromium-driver: the study app's browser tests.
+APT_PACKAGES=(g++ pkg-config libhdf5-dev python3-venv libegl1 libegl-mesa0 libgl1-mesa-dri ffmpeg
+  chromium chromium-driver)
 
 repo=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cache=${HIMAQ_CACHE:-$HOME/.cache/himaq}

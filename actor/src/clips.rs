@@ -4,17 +4,19 @@
 //! deterministic, so replaying an evaluation episode's actions from its seed
 //! retraces the episode itself.
 
-use crate::env::{AdroitEnv, EnvError, EnvState, EpisodeEnd};
+pub use crate::env::Start;
+use crate::env::{AdroitEnv, EnvError, EpisodeEnd};
 use crate::mujoco::render::{Frame, Renderer};
 
-/// Where an episode starts, which also says where it ends: an agent's episode
-/// at the env's end (terminal or time limit), a demo at its last action.
-#[derive(Debug, Clone, Copy)]
-pub enum Start<'a> {
-    /// `AdroitEnv::reset(Some(seed))`, as evaluation episodes start.
-    Seed(u64),
-    /// A state, as a re-simulated demo starts.
-    State(&'a EnvState),
+/// Where a replayed episode ends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ending {
+    /// Where the env ended it (terminal or time limit), as evaluation did: an
+    /// agent's episode.
+    AtEnvEnd,
+    /// At its last action, as re-simulation plays a demo (`resimulate`), even
+    /// past the time limit, unless the physics blows up.
+    AtLastAction,
 }
 
 /// One rendered episode.
@@ -33,41 +35,34 @@ struct Outcome {
     success_d4rl: bool,
 }
 
-fn reset(env: &mut AdroitEnv, start: Start<'_>) -> Result<(), EnvError> {
-    match start {
-        Start::Seed(seed) => {
-            env.reset(Some(seed));
-        }
-        Start::State(state) => {
-            env.reset_to(state)?;
-        }
-    }
-    Ok(())
+/// An episode to play again: where it starts, where it ends, and the
+/// primitive actions it executed (rows of the task's action size).
+#[derive(Debug, Clone, Copy)]
+pub struct Replay<'a> {
+    pub start: Start<'a>,
+    pub ending: Ending,
+    pub actions: &'a [f64],
 }
 
-/// Plays `actions` (rows of the task's action size) from `start` until they run
-/// out or the episode ends; `frame` sees the env after the reset and after each
-/// step with the step's index (0 = the start) and whether the goal holds.
+/// Plays the replay's actions from its start until they run out or the
+/// episode ends; `frame` sees the env after the start and after each step
+/// with the step's index (0 = the start) and whether the goal holds.
 fn play(
     env: &mut AdroitEnv,
-    start: Start<'_>,
-    actions: &[f64],
+    replay: &Replay<'_>,
     mut frame: impl FnMut(&mut AdroitEnv, usize, bool),
 ) -> Result<Outcome, EnvError> {
-    reset(env, start)?;
+    env.begin(replay.start)?;
     frame(env, 0, false);
     let act_dim = env.task().act_dim();
     let mut goal = Vec::new();
-    for action in actions.chunks_exact(act_dim) {
+    for action in replay.actions.chunks_exact(act_dim) {
         let step = env.step(action)?;
         goal.push(step.goal_achieved);
         frame(env, goal.len(), step.goal_achieved);
-        // An agent's episode ends as evaluation ended it; a demo plays to its
-        // last action, as re-simulation does (`resimulate`), unless the
-        // physics blows up.
-        let over = match start {
-            Start::Seed(_) => step.end.is_some(),
-            Start::State(_) => matches!(step.end, Some(EpisodeEnd::Unstable(_))),
+        let over = match replay.ending {
+            Ending::AtEnvEnd => step.end.is_some(),
+            Ending::AtLastAction => matches!(step.end, Some(EpisodeEnd::Unstable(_))),
         };
         if over {
             break;
@@ -79,27 +74,31 @@ fn play(
     })
 }
 
-/// Renders the episode `actions` make from `start`. The caption is `label`
-/// (one or more lines), then the step, the episode's final-step success (the
-/// paper's rule) and whether the goal holds at this step.
+/// Renders `replay`. With a `label` the caption is the label (one or more
+/// lines), then the step, the episode's final-step success (the paper's rule)
+/// and whether the goal holds at this step; without one the frames carry no
+/// caption at all (clips for a human-judgment study, where any text would
+/// give the answer away).
 pub fn render_episode(
     env: &mut AdroitEnv,
     renderer: &mut Renderer,
-    start: Start<'_>,
-    actions: &[f64],
-    label: &str,
+    replay: &Replay<'_>,
+    label: Option<&str>,
 ) -> Result<Clip, EnvError> {
     // A first pass without frames finds the outcome the caption states.
-    let outcome = play(env, start, actions, |_, _, _| {})?;
+    let outcome = play(env, replay, |_, _, _| {})?;
     let steps = outcome.goal.len();
     let success_final = outcome.goal.last().copied().unwrap_or(false);
     let verdict = if success_final { "success" } else { "failure" };
     let mut frames = Vec::with_capacity(steps + 1);
-    play(env, start, actions, |env, t, goal| {
-        let caption = format!(
-            "{label}\nstep {t}/{steps} | {verdict}{}",
-            if goal { " | goal now" } else { "" }
-        );
+    play(env, replay, |env, t, goal| {
+        let caption = match label {
+            Some(label) => format!(
+                "{label}\nstep {t}/{steps} | {verdict}{}",
+                if goal { " | goal now" } else { "" }
+            ),
+            None => String::new(),
+        };
         frames.push(renderer.render(env.simulation_mut(), &caption));
     })?;
     Ok(Clip {

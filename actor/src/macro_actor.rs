@@ -10,7 +10,7 @@ use himaq_common::policy::PolicyNet;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::env::{AdroitEnv, EnvError, EpisodeEnd};
+use crate::env::{AdroitEnv, EnvError, EpisodeEnd, Start};
 use crate::rollout::{self, decode_macro, Rollout};
 
 pub use himaq_common::seeds::derive_seed;
@@ -97,7 +97,7 @@ impl MacroActor {
             env,
             self.codebook.as_ref(),
             &self.policy,
-            seed,
+            Start::Seed(seed),
             true,
             &mut self.rng,
         )

@@ -11,7 +11,7 @@ use himaq_common::policy::{PolicyHead, PolicyNet};
 use rand::Rng;
 use tch::{Device, Kind, Tensor};
 
-use crate::env::{AdroitEnv, EnvError, EpisodeEnd};
+use crate::env::{AdroitEnv, EnvError, EpisodeEnd, Start};
 
 /// What a run's actors decide with, on the CPU: the frozen codebook and a policy
 /// over its codes, or no codebook and a Gaussian policy over primitive
@@ -93,16 +93,17 @@ impl Rollout {
     }
 }
 
-/// Runs one episode from `reset(seed)` to its end.
+/// Runs one episode from `start` (an evaluation's reset seed, or a given state
+/// such as a demo's) to its end.
 pub fn rollout(
     env: &mut AdroitEnv,
     codebook: Option<&MacroVqVae>,
     policy: &PolicyNet,
-    seed: u64,
+    start: Start<'_>,
     deterministic: bool,
     rng: &mut impl Rng,
 ) -> Result<Rollout, EnvError> {
-    env.reset(Some(seed));
+    env.begin(start)?;
     let act_dim = env.task().act_dim();
     let mut out = Rollout {
         states: Vec::new(),

@@ -3,6 +3,7 @@
 //! with a GPU.
 
 use himaq_actor::assets;
+use himaq_actor::clips::{self, Ending, Replay, Start};
 use himaq_actor::env::AdroitEnv;
 use himaq_actor::mujoco::render::{Frame, Renderer};
 use himaq_common::Task;
@@ -71,4 +72,38 @@ fn a_camera_the_model_lacks_and_a_bad_size_are_clear_errors() {
     assert!(err.to_string().contains("camera named `overhead`"), "{err}");
     let err = Renderer::new(model, "fixed", 8, 120).err().unwrap();
     assert!(err.to_string().contains("8x120"), "{err}");
+}
+
+#[test]
+fn a_blind_replay_has_no_caption_and_an_agent_replay_ends_with_the_episode() {
+    let mut env = door();
+    let mut renderer = Renderer::new(env.simulation_mut().model_mut(), "fixed", 64, 48).unwrap();
+    env.reset(Some(3));
+    let start = env.get_state();
+    let bare = renderer.render(env.simulation_mut(), "");
+    // 250 zero actions: past door's 200-step limit.
+    let actions = vec![0.0; 250 * Task::Door.act_dim()];
+    let replay = |ending| Replay {
+        start: Start::State(&start),
+        ending,
+        actions: &actions,
+    };
+    let blind =
+        clips::render_episode(&mut env, &mut renderer, &replay(Ending::AtEnvEnd), None).unwrap();
+    assert_eq!(blind.frames[0], bare, "no caption drawn");
+    assert_eq!(
+        blind.steps, 200,
+        "an agent's episode ends at the time limit"
+    );
+    let captioned = clips::render_episode(
+        &mut env,
+        &mut renderer,
+        &replay(Ending::AtEnvEnd),
+        Some("agent"),
+    )
+    .unwrap();
+    assert_ne!(captioned.frames[0], bare);
+    let demo = clips::render_episode(&mut env, &mut renderer, &replay(Ending::AtLastAction), None)
+        .unwrap();
+    assert_eq!(demo.steps, 250, "a demo plays to its last action");
 }

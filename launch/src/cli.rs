@@ -78,6 +78,10 @@ pub enum Command {
         after_help = "Examples:\n  himaq render runs/door-rlpd-l2-s1-... --episodes 3 --human\n  himaq render runs/door-rlpd-l2-s1-... --size 640x480 --camera fixed --out clips/\n\nThe episodes are the first of `himaq eval`'s final seeds; rendering is offscreen (EGL), on a GPU or Mesa's software renderer."
     )]
     Render(RenderArgs),
+    /// A human-judgment study of blind clips: Turing and ranking trials in the
+    /// browser, votes in SQLite, results with intervals.
+    #[command(subcommand)]
+    Study(StudyCommand),
     /// The paper's tables (markdown + CSV) and plots for a set of evaluated runs.
     #[command(
         after_help = "Example:\n  himaq report runs/door-rlpd-l2-s1-... runs/door-rlpd-l2-s10-... --out reports/door\n\nRuns are grouped into agents by task, algorithm and levels; each needs `himaq eval` first."
@@ -234,6 +238,16 @@ pub struct RenderArgs {
     /// A demo file or folder (default: the run's data.demos, HIMAQ_DEMOS, ...).
     #[arg(long)]
     pub demos: Option<PathBuf>,
+    /// Start agent episode i from the i-th test-split demo's initial state
+    /// instead of an evaluation seed, so agents and humans share starts (a
+    /// study's ranking trials compare clips of one start).
+    #[arg(long)]
+    pub from_demos: bool,
+    /// No caption on the frames: clips for a human-judgment study, where the
+    /// caption would give the answer away (`himaq study serve` takes only
+    /// these).
+    #[arg(long)]
+    pub blind: bool,
 }
 
 fn parse_size(text: &str) -> Result<(usize, usize), String> {
@@ -533,6 +547,43 @@ pub struct BenchEnvArgs {
     /// Print one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum StudyCommand {
+    /// Serve the study: participant links, trials, votes and the admin page.
+    #[command(
+        after_help = "Example:\n  himaq render runs/door-rlpd-l2-s1-... --blind --from-demos --episodes 3 --human --out clips/himaq-s1\n  himaq render runs/door-rlpd-l1-s1-... --blind --from-demos --episodes 3 --out clips/maq-s1\n  himaq study serve --clips clips/\n\nPrints the admin page's address (with its secret); make participant links there. Ctrl-C stops it; serving again with the same --db goes on where it stopped."
+    )]
+    Serve(StudyServeArgs),
+    /// Write a study's results (CSV, SVG, JSON and every vote) without a server.
+    #[command(
+        after_help = "Example:\n  himaq study export --db clips/study.sqlite --out study-results/"
+    )]
+    Export(StudyExportArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct StudyServeArgs {
+    /// The folder of clips: every render.json under it (written by `himaq render --blind`).
+    #[arg(long)]
+    pub clips: PathBuf,
+    /// The study's database (default <clips>/study.sqlite); made on first use.
+    #[arg(long)]
+    pub db: Option<PathBuf>,
+    /// Address to listen on; loopback unless told otherwise.
+    #[arg(long, default_value = "127.0.0.1:8787")]
+    pub listen: std::net::SocketAddr,
+}
+
+#[derive(Debug, Args)]
+pub struct StudyExportArgs {
+    /// The study's database.
+    #[arg(long)]
+    pub db: PathBuf,
+    /// Where the files go (default: a `results` folder beside the database).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
 }
 
 #[derive(Debug, Subcommand)]

@@ -14,7 +14,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use himaq_actor::assets;
-use himaq_actor::env::AdroitEnv;
+use himaq_actor::env::{AdroitEnv, Start};
 use himaq_actor::rollout;
 use himaq_common::config::{self, Algorithm, EvalSeeds, TrainConfig};
 use himaq_common::demos::{self, Demonstration};
@@ -165,7 +165,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         policy_path.display()
     );
     let episodes = parallel(args.episodes, threads, |i| {
-        agent_episode(&cfg, &policy_path, final_seeds.seed(i as u64))
+        agent_episode(&cfg, &policy_path, Start::Seed(final_seeds.seed(i as u64)))
     })?;
     let per_episode = parallel(episodes.len(), threads, |i| {
         to_test(&episodes[i].trajectory)
@@ -370,13 +370,15 @@ fn flatten(rows: Vec<Vec<f64>>) -> Vec<f64> {
     rows.into_iter().flatten().collect()
 }
 
+/// The run's deterministic episode from `start` (an evaluation seed, or a
+/// demo's initial state for clips that share a human's start).
 pub(crate) fn agent_episode(
     cfg: &TrainConfig,
     policy_path: &Path,
-    seed: u64,
+    start: Start<'_>,
 ) -> anyhow::Result<Episode> {
     if cfg.train.algo == Algorithm::Bc {
-        return cloned_episode(cfg, policy_path, seed);
+        return cloned_episode(cfg, policy_path, start);
     }
     let task = cfg.run.task;
     let (codebook, mut policy) = rollout::acting_parts(cfg)?;
@@ -386,7 +388,7 @@ pub(crate) fn agent_episode(
         .with_context(|| format!("loading {}", policy_path.display()))?;
     let mut env = AdroitEnv::new(task, &assets::locate(cfg.data.assets.as_deref())?)?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-    let r = rollout::rollout(&mut env, codebook.as_ref(), &policy, seed, true, &mut rng)?;
+    let r = rollout::rollout(&mut env, codebook.as_ref(), &policy, start, true, &mut rng)?;
     Ok(Episode {
         episode_return: r.episode_return,
         success_d4rl: r.success_d4rl,
@@ -399,7 +401,11 @@ pub(crate) fn agent_episode(
 }
 
 /// Behaviour cloning's deterministic actions, one primitive step per decision.
-fn cloned_episode(cfg: &TrainConfig, policy_path: &Path, seed: u64) -> anyhow::Result<Episode> {
+fn cloned_episode(
+    cfg: &TrainConfig,
+    policy_path: &Path,
+    start: Start<'_>,
+) -> anyhow::Result<Episode> {
     let task = cfg.run.task;
     let policy = BcPolicy::load(
         policy_path,
@@ -409,7 +415,7 @@ fn cloned_episode(cfg: &TrainConfig, policy_path: &Path, seed: u64) -> anyhow::R
     )
     .with_context(|| format!("loading {}", policy_path.display()))?;
     let mut env = AdroitEnv::new(task, &assets::locate(cfg.data.assets.as_deref())?)?;
-    env.reset(Some(seed));
+    env.begin(start)?;
     primitive_episode(&mut env, |observation| policy.act(observation))
 }
 

@@ -14,6 +14,7 @@ mod pretrain_cmd;
 mod provenance;
 mod render_cmd;
 mod report_cmd;
+mod study_cmd;
 mod supervisor;
 mod train_cmd;
 mod video;
@@ -33,6 +34,7 @@ fn main() -> std::process::ExitCode {
         cli::Command::Control(args) => control_cmd::run(&args),
         cli::Command::Eval(args) => eval_cmd::run(&args),
         cli::Command::Render(args) => render_cmd::run(&args),
+        cli::Command::Study(command) => study_cmd::run(&command),
         cli::Command::Report(args) => report_cmd::run(&args),
     };
     match outcome {

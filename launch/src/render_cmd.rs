@@ -3,7 +3,9 @@
 //! written as MP4 and GIF; with `--human`, the test-split demos re-simulated
 //! from their initial states and each agent episode beside one of them. A
 //! `render.json` lists every clip (what it shows, its start, success, frames)
-//! and the rendering rate.
+//! and the rendering rate. `--blind` draws no caption and `--from-demos`
+//! starts agent episodes from the test demos' initial states: the clips a
+//! study (`himaq study serve`) shows.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -11,33 +13,17 @@ use std::time::Instant;
 
 use anyhow::Context;
 use himaq_actor::assets;
-use himaq_actor::clips::{self, Clip, Start};
+use himaq_actor::clips::{self, Clip, Ending, Replay, Start};
 use himaq_actor::env::{AdroitEnv, EnvState};
 use himaq_actor::mujoco::render::{Frame, Renderer};
 use himaq_actor::resimulate;
 use himaq_common::config::{self, Algorithm, TrainConfig};
 use himaq_common::demos;
 use himaq_common::seeds::{EvaluationPurpose, SeedRange};
+use himaq_study::manifest::{ClipKind, ClipRecord, ClipStart, RenderManifest};
 
 use crate::cli::RenderArgs;
 use crate::video::{self, Format};
-
-/// One written clip, as `render.json` lists it.
-#[derive(Debug, serde::Serialize)]
-struct ClipRecord {
-    /// `agent`, `human` or `side_by_side`.
-    kind: &'static str,
-    /// The files, relative to the output folder.
-    files: Vec<String>,
-    caption: String,
-    /// The agent episode's reset seed.
-    seed: Option<u64>,
-    /// The demo's index in the demo file.
-    demo: Option<usize>,
-    success_final: Option<bool>,
-    success_d4rl: Option<bool>,
-    frames: usize,
-}
 
 /// The renderer, its env and the time spent rendering.
 struct Studio {
@@ -49,9 +35,9 @@ struct Studio {
 }
 
 impl Studio {
-    fn render(&mut self, start: Start<'_>, actions: &[f64], label: &str) -> anyhow::Result<Clip> {
+    fn render(&mut self, replay: &Replay<'_>, label: Option<&str>) -> anyhow::Result<Clip> {
         let began = Instant::now();
-        let clip = clips::render_episode(&mut self.env, &mut self.renderer, start, actions, label)?;
+        let clip = clips::render_episode(&mut self.env, &mut self.renderer, replay, label)?;
         self.seconds += began.elapsed().as_secs_f64();
         self.frames += clip.frames.len();
         Ok(clip)
@@ -84,45 +70,134 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<ExitCode> {
         seconds: 0.0,
     };
     // Every demo to show is checked before anything is rendered.
-    let humans = match args.human {
+    let humans = match args.human || args.from_demos {
         true => human_demos(args, &cfg, args.episodes)?,
         false => Vec::new(),
     };
+    if args.from_demos {
+        anyhow::ensure!(
+            humans.len() >= args.episodes,
+            "--from-demos starts each episode from a test-split demo, and the run's split has {} (asked for {} episodes)",
+            humans.len(),
+            args.episodes
+        );
+    }
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-    let agent = format!(
-        "{} seed {}",
-        crate::report_cmd::agent_name(&cfg),
-        cfg.run.seed
+    let agent_name = crate::report_cmd::agent_name(&cfg);
+    let agent = format!("{agent_name} seed {}", cfg.run.seed);
+    let policy = Policy {
+        cfg: &cfg,
+        path: &policy_path,
+        which,
+        agent: &agent,
+    };
+    let (mut records, agent_clips) = agent_clips(args, &policy, &humans, &mut studio, &out)?;
+    if args.human {
+        records.extend(human_clips(args, &humans, &mut studio, &agent_clips, &out)?);
+    }
+    let manifest = RenderManifest {
+        run: run_dir.clone(),
+        task: task.name().to_string(),
+        agent,
+        agent_name,
+        run_seed: cfg.run.seed,
+        policy: which.to_string(),
+        camera: args.camera.clone(),
+        width,
+        height,
+        fps: args.fps,
+        blind: args.blind,
+        rendered_frames: studio.frames,
+        render_frames_per_s: studio.frames as f64 / studio.seconds.max(1e-9),
+        clips: records,
+    };
+    himaq_common::run_dir::write_atomically(
+        &out.join(himaq_study::manifest::MANIFEST_FILE),
+        serde_json::to_string_pretty(&manifest)?,
+    )?;
+    println!(
+        "{} clips in {} ({} frames rendered at {:.1} frames/s, {width}x{height})",
+        manifest.clips.len(),
+        out.display(),
+        studio.frames,
+        manifest.render_frames_per_s
     );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// An agent clip kept for a side-by-side, with its start.
+type KeptClip = (Clip, ClipStart);
+
+/// The run's policy, as its clips name it.
+struct Policy<'a> {
+    cfg: &'a TrainConfig,
+    path: &'a Path,
+    /// `best`, `latest` or `offline`.
+    which: &'static str,
+    /// The agent with the run's seed.
+    agent: &'a str,
+}
+
+/// The run's `--episodes` episodes, each from an evaluation seed or (with
+/// `--from-demos`) from demo i's start, rendered and written; returns their
+/// records and the clips a demo will stand beside (`--human`).
+fn agent_clips(
+    args: &RenderArgs,
+    policy: &Policy<'_>,
+    humans: &[HumanDemo],
+    studio: &mut Studio,
+    out: &Path,
+) -> anyhow::Result<(Vec<ClipRecord>, Vec<KeptClip>)> {
     let seeds = SeedRange {
-        first: EvaluationPurpose::Final.first_seed(cfg.run.seed),
+        first: EvaluationPurpose::Final.first_seed(policy.cfg.run.seed),
         count: args.episodes as u64,
     };
-    let mut records = Vec::new();
-    let mut agent_clips = Vec::new();
+    let (mut records, mut kept) = (Vec::new(), Vec::new());
     for i in 0..args.episodes {
-        let seed = seeds.seed(i as u64);
-        let episode = crate::eval_cmd::agent_episode(&cfg, &policy_path, seed)?;
-        let label = format!("{agent} ({which} policy)\nepisode {i}");
-        let clip = studio.render(Start::Seed(seed), &episode.trajectory.actions, &label)?;
+        let (start, clip_start) = match args.from_demos {
+            true => (
+                Start::State(&humans[i].start),
+                ClipStart::Demo(humans[i].episode),
+            ),
+            false => (
+                Start::Seed(seeds.seed(i as u64)),
+                ClipStart::Seed(seeds.seed(i as u64)),
+            ),
+        };
+        let episode = crate::eval_cmd::agent_episode(policy.cfg, policy.path, start)?;
+        let label = format!(
+            "{} ({} policy)\nepisode {i} from {clip_start}",
+            policy.agent, policy.which
+        );
+        let replay = Replay {
+            start,
+            ending: Ending::AtEnvEnd,
+            actions: &episode.trajectory.actions,
+        };
+        let clip = studio.render(&replay, (!args.blind).then_some(label.as_str()))?;
         anyhow::ensure!(
             clip.success_final == episode.success_final,
-            "replaying episode {i} (seed {seed}) did not retrace it: success {} then {}",
+            "replaying episode {i} (from {clip_start}) did not retrace it: success {} then {}",
             episode.success_final,
             clip.success_final
         );
         let stem = format!("agent-{i}");
-        let files = write_clip(&out, &stem, &clip.frames, args.fps)?;
+        let files = write_clip(out, &stem, &clip.frames, args.fps)?;
         tracing::info!(
             "{stem}: {} frames, success {}",
             clip.frames.len(),
             clip.success_final
         );
         records.push(ClipRecord {
-            kind: "agent",
+            kind: ClipKind::Agent,
             files,
             caption: label,
-            seed: Some(seed),
+            start: clip_start,
+            who: None,
+            seed: match clip_start {
+                ClipStart::Seed(seed) => Some(seed),
+                ClipStart::Demo(_) => None,
+            },
             demo: None,
             success_final: Some(clip.success_final),
             success_d4rl: Some(clip.success_d4rl),
@@ -130,29 +205,11 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<ExitCode> {
         });
         // Only the clips a demo will stand beside are kept (a 480x360 clip
         // is about 100 MB).
-        if i < humans.len() {
-            agent_clips.push(clip);
+        if args.human && i < humans.len() {
+            kept.push((clip, clip_start));
         }
     }
-    records.extend(human_clips(args, &humans, &mut studio, &agent_clips, &out)?);
-    let fps = studio.frames as f64 / studio.seconds.max(1e-9);
-    let manifest = serde_json::json!({
-        "run": run_dir, "task": task.name(), "agent": agent, "policy": which,
-        "camera": args.camera, "width": width, "height": height, "fps": args.fps,
-        "rendered_frames": studio.frames, "render_frames_per_s": fps,
-        "clips": records,
-    });
-    himaq_common::run_dir::write_atomically(
-        &out.join("render.json"),
-        serde_json::to_string_pretty(&manifest)?,
-    )?;
-    println!(
-        "{} clips in {} ({} frames rendered at {fps:.1} frames/s, {width}x{height})",
-        manifest["clips"].as_array().map_or(0, Vec::len),
-        out.display(),
-        studio.frames
-    );
-    Ok(ExitCode::SUCCESS)
+    Ok((records, kept))
 }
 
 /// A test-split demo to re-simulate: its index, start and clipped actions.
@@ -208,33 +265,45 @@ fn human_clips(
     args: &RenderArgs,
     humans: &[HumanDemo],
     studio: &mut Studio,
-    agent_clips: &[Clip],
+    agent_clips: &[KeptClip],
     out: &Path,
 ) -> anyhow::Result<Vec<ClipRecord>> {
     let mut records = Vec::new();
     for (i, human) in humans.iter().enumerate() {
         let (who, episode) = (human.who, human.episode);
         let label = format!("{who}\ndemo {episode}");
-        let clip = studio.render(Start::State(&human.start), &human.actions, &label)?;
+        let replay = Replay {
+            start: Start::State(&human.start),
+            ending: Ending::AtLastAction,
+            actions: &human.actions,
+        };
+        let clip = studio.render(&replay, (!args.blind).then_some(label.as_str()))?;
         let stem = format!("human-{episode}");
         let files = write_clip(out, &stem, &clip.frames, args.fps)?;
         records.push(ClipRecord {
-            kind: "human",
+            kind: ClipKind::Human,
             files,
-            caption: label.clone(),
+            caption: label,
+            start: ClipStart::Demo(episode),
+            who: Some(who.to_string()),
             seed: None,
             demo: Some(episode),
             success_final: Some(clip.success_final),
             success_d4rl: Some(clip.success_d4rl),
             frames: clip.frames.len(),
         });
-        let pair = clips::side_by_side(&agent_clips[i], &clip);
+        let Some((agent_clip, agent_start)) = agent_clips.get(i) else {
+            continue;
+        };
+        let pair = clips::side_by_side(agent_clip, &clip);
         let stem = format!("side-by-side-{i}");
         let files = write_clip(out, &stem, &pair, args.fps)?;
         records.push(ClipRecord {
-            kind: "side_by_side",
+            kind: ClipKind::SideBySide,
             files,
-            caption: format!("agent episode {i} beside {who} demo {episode}"),
+            caption: format!("agent episode {i} (from {agent_start}) beside {who} demo {episode}"),
+            start: *agent_start,
+            who: Some(who.to_string()),
             seed: None,
             demo: Some(episode),
             success_final: None,

@@ -28,6 +28,15 @@ pub use rotations::{euler_to_quat, quat_to_euler};
 pub use state::{Continuation, EnvState, TaskFields};
 use tasks::TaskLogic;
 
+/// Where an episode starts.
+#[derive(Debug, Clone, Copy)]
+pub enum Start<'a> {
+    /// `AdroitEnv::reset(Some(seed))`, as evaluation episodes start.
+    Seed(u64),
+    /// A state (`AdroitEnv::reset_to`), as a re-simulated demo starts.
+    State(&'a EnvState),
+}
+
 /// `mj_step` calls per env step (timestep 0.002 s, so an env step is 10 ms).
 pub const FRAME_SKIP: usize = 5;
 
@@ -179,6 +188,14 @@ impl AdroitEnv {
         self.sim.qpos_mut().copy_from_slice(&self.init_qpos);
         self.sim.qvel_mut().copy_from_slice(&self.init_qvel);
         self.begin_episode()
+    }
+
+    /// Starts an episode from `start`: a reset seed or a given state.
+    pub fn begin(&mut self, start: Start<'_>) -> Result<&[f64], EnvError> {
+        match start {
+            Start::Seed(seed) => Ok(self.reset(Some(seed))),
+            Start::State(state) => self.reset_to(state),
+        }
     }
 
     /// Starts an episode from a given state, as D4RL replays a demonstration from
