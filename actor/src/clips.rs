@@ -109,6 +109,16 @@ pub fn render_episode(
     })
 }
 
+/// Pads `clip` to `frames` frames by holding its last one (a longer clip is
+/// left as it is).
+pub fn hold_last_frame(clip: &mut Clip, frames: usize) {
+    if let Some(last) = clip.frames.last().cloned() {
+        while clip.frames.len() < frames {
+            clip.frames.push(last.clone());
+        }
+    }
+}
+
 /// Two clips next to each other, frame by frame; the shorter one holds its last
 /// frame. Both must have the frame size.
 pub fn side_by_side(left: &Clip, right: &Clip) -> Vec<Frame> {

@@ -243,6 +243,12 @@ pub struct RenderArgs {
     /// study's ranking trials compare clips of one start).
     #[arg(long)]
     pub from_demos: bool,
+    /// The demos (indices in the demo file, comma-separated) to render with
+    /// --human and start from with --from-demos, instead of the run's first
+    /// test-split demos: give every run of a study the same list, since runs
+    /// of other seeds have other splits.
+    #[arg(long, value_delimiter = ',')]
+    pub demo_indices: Option<Vec<usize>>,
     /// No caption on the frames: clips for a human-judgment study, where the
     /// caption would give the answer away (`himaq study serve` takes only
     /// these).
@@ -574,6 +580,11 @@ pub struct StudyServeArgs {
     /// Address to listen on; loopback unless told otherwise.
     #[arg(long, default_value = "127.0.0.1:8787")]
     pub listen: std::net::SocketAddr,
+    /// The address participants reach the study at, for the links the admin
+    /// page makes (e.g. https://study.example.org behind a TLS proxy);
+    /// default http://<the Host the admin page was asked under>.
+    #[arg(long)]
+    pub public_url: Option<String>,
 }
 
 #[derive(Debug, Args)]

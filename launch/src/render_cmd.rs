@@ -70,14 +70,17 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<ExitCode> {
         seconds: 0.0,
     };
     // Every demo to show is checked before anything is rendered.
-    let humans = match args.human || args.from_demos {
-        true => human_demos(args, &cfg, args.episodes)?,
-        false => Vec::new(),
+    let (humans, demo_file_sha256) = match args.human || args.from_demos {
+        true => {
+            let (humans, digest) = human_demos(args, &cfg, args.episodes)?;
+            (humans, Some(digest))
+        }
+        false => (Vec::new(), None),
     };
     if args.from_demos {
         anyhow::ensure!(
             humans.len() >= args.episodes,
-            "--from-demos starts each episode from a test-split demo, and the run's split has {} (asked for {} episodes)",
+            "--from-demos starts each episode from a demo, and there are {} to start from (the run's test split, or --demo-indices; asked for {} episodes)",
             humans.len(),
             args.episodes
         );
@@ -96,7 +99,9 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<ExitCode> {
         records.extend(human_clips(args, &humans, &mut studio, &agent_clips, &out)?);
     }
     let manifest = RenderManifest {
-        run: run_dir.clone(),
+        // Canonical, so that one run is one agent run however it was typed.
+        run: run_dir.canonicalize().unwrap_or_else(|_| run_dir.clone()),
+        demo_file_sha256,
         task: task.name().to_string(),
         agent,
         agent_name,
@@ -123,6 +128,12 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<ExitCode> {
         manifest.render_frames_per_s
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// Frames of every blind clip: a full episode's, so no clip's length tells
+/// how it ended (a shorter one holds its last frame).
+fn blind_frames(task: himaq_common::Task) -> usize {
+    task.max_episode_steps() + 1
 }
 
 /// An agent clip kept for a side-by-side, with its start.
@@ -174,13 +185,16 @@ fn agent_clips(
             ending: Ending::AtEnvEnd,
             actions: &episode.trajectory.actions,
         };
-        let clip = studio.render(&replay, (!args.blind).then_some(label.as_str()))?;
+        let mut clip = studio.render(&replay, (!args.blind).then_some(label.as_str()))?;
         anyhow::ensure!(
             clip.success_final == episode.success_final,
             "replaying episode {i} (from {clip_start}) did not retrace it: success {} then {}",
             episode.success_final,
             clip.success_final
         );
+        if args.blind {
+            clips::hold_last_frame(&mut clip, blind_frames(policy.cfg.run.task));
+        }
         let stem = format!("agent-{i}");
         let files = write_clip(out, &stem, &clip.frames, args.fps)?;
         tracing::info!(
@@ -227,17 +241,36 @@ fn human_demos(
     args: &RenderArgs,
     cfg: &TrainConfig,
     count: usize,
-) -> anyhow::Result<Vec<HumanDemo>> {
+) -> anyhow::Result<(Vec<HumanDemo>, String)> {
     let task = cfg.run.task;
     let source = demos::locate(task, args.demos.as_deref().or(cfg.data.demos.as_deref()))?;
     let loaded = demos::load(&source, task)?;
-    let pretrained = himaq_common::codebook::pretrained_run(cfg)?;
-    let (_, test) = himaq_learner::pretrain::read_split(pretrained, loaded.len())
-        .with_context(|| format!("the demos in {}", source.path.display()))?;
+    let digest = himaq_common::digest::sha256_hex(
+        &std::fs::read(&source.path)
+            .with_context(|| format!("reading {}", source.path.display()))?,
+    );
+    let indices: Vec<usize> = match &args.demo_indices {
+        Some(indices) => {
+            if let Some(&bad) = indices.iter().find(|&&i| i >= loaded.len()) {
+                anyhow::bail!(
+                    "--demo-indices names demo {bad}, and {} holds {}",
+                    source.path.display(),
+                    loaded.len()
+                );
+            }
+            indices.iter().copied().take(count).collect()
+        }
+        None => {
+            let pretrained = himaq_common::codebook::pretrained_run(cfg)?;
+            let (_, test) = himaq_learner::pretrain::read_split(pretrained, loaded.len())
+                .with_context(|| format!("the demos in {}", source.path.display()))?;
+            test.into_iter().take(count).collect()
+        }
+    };
     let origin = demos::DemoOrigin::of_set(&loaded)
         .map_err(|mixed| anyhow::anyhow!("{}: {mixed}", source.path.display()))?;
     let mut chosen = Vec::new();
-    for &episode in test.iter().take(count) {
+    for episode in indices {
         let demo = &loaded[episode];
         let init = demo.init_state.as_ref().with_context(|| {
             format!(
@@ -257,7 +290,7 @@ fn human_demos(
             who: origin.label(),
         });
     }
-    Ok(chosen)
+    Ok((chosen, digest))
 }
 
 /// Each demo re-simulated, and agent episode i beside demo i.
@@ -272,12 +305,22 @@ fn human_clips(
     for (i, human) in humans.iter().enumerate() {
         let (who, episode) = (human.who, human.episode);
         let label = format!("{who}\ndemo {episode}");
+        // Blind clips are judged side by side with agents' episodes, which
+        // end at the time limit: a demo playing past it would stand out by
+        // its length alone.
+        let ending = match args.blind {
+            true => Ending::AtEnvEnd,
+            false => Ending::AtLastAction,
+        };
         let replay = Replay {
             start: Start::State(&human.start),
-            ending: Ending::AtLastAction,
+            ending,
             actions: &human.actions,
         };
-        let clip = studio.render(&replay, (!args.blind).then_some(label.as_str()))?;
+        let mut clip = studio.render(&replay, (!args.blind).then_some(label.as_str()))?;
+        if args.blind {
+            clips::hold_last_frame(&mut clip, blind_frames(studio.env.task()));
+        }
         let stem = format!("human-{episode}");
         let files = write_clip(out, &stem, &clip.frames, args.fps)?;
         records.push(ClipRecord {

@@ -21,6 +21,7 @@ fn serve(args: &StudyServeArgs) -> anyhow::Result<ExitCode> {
             .clone()
             .unwrap_or_else(|| args.clips.join("study.sqlite")),
         listen: args.listen,
+        public_url: args.public_url.clone(),
     };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)

@@ -22,8 +22,22 @@ pub struct StudyClip {
     pub human: bool,
     pub task: String,
     pub start: ClipStart,
+    /// The sha256 of the demo file a `Demo` start indexes into (clips of one
+    /// start share it).
+    pub demo_file: Option<String>,
     /// The MP4 file, canonical, inside the clip folder.
     pub file: PathBuf,
+}
+
+/// What must be equal across the clips of one task, so that no clip stands
+/// out by how it was rendered rather than by how the hand moves.
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct Look {
+    camera: String,
+    width: usize,
+    height: usize,
+    fps: u32,
+    frames: usize,
 }
 
 /// The clips under one folder, sorted by key.
@@ -62,6 +76,15 @@ pub enum CatalogError {
     },
     #[error("{file} lies outside the clip folder {root}; only clips inside it are served")]
     OutsideRoot { file: PathBuf, root: PathBuf },
+    #[error("{path}: its demos are {who}, not human; a study asks whether clips look human, so its demos must be people's")]
+    NotHuman { path: PathBuf, who: String },
+    #[error("{first} and {second} render {task} differently ({detail}); render every run of a study with the same --size, --fps and --camera, and --blind")]
+    Mismatch {
+        first: PathBuf,
+        second: PathBuf,
+        task: String,
+        detail: String,
+    },
     #[error("no render.json under {root}: render clips first (`himaq render RUN --blind --from-demos`, one run with --human)")]
     Empty { root: PathBuf },
     #[error("the clips under {root} hold no {missing} clip; a Turing trial asks \"human or agent?\" and needs both (render one run with --human)")]
@@ -89,8 +112,22 @@ impl Catalog {
             return Err(CatalogError::Empty { root });
         }
         let mut clips: Vec<StudyClip> = Vec::new();
+        let mut looks: Vec<(String, Look, PathBuf)> = Vec::new();
         for path in &manifests {
-            for clip in read_manifest(&root, path)? {
+            let (task, look, found) = read_manifest(&root, path)?;
+            match looks.iter().find(|(t, _, _)| *t == task) {
+                Some((_, first, first_path)) if *first != look => {
+                    return Err(CatalogError::Mismatch {
+                        first: first_path.clone(),
+                        second: path.clone(),
+                        task,
+                        detail: format!("{first:?} against {look:?}"),
+                    })
+                }
+                Some(_) => {}
+                None => looks.push((task, look, path.clone())),
+            }
+            for clip in found {
                 if !clips.iter().any(|c| c.key == clip.key) {
                     clips.push(clip);
                 }
@@ -141,7 +178,8 @@ fn find_manifests(
     Ok(())
 }
 
-fn read_manifest(root: &Path, path: &Path) -> Result<Vec<StudyClip>, CatalogError> {
+/// A manifest's task, its look and its agent and human clips.
+fn read_manifest(root: &Path, path: &Path) -> Result<(String, Look, Vec<StudyClip>), CatalogError> {
     let text = std::fs::read_to_string(path).map_err(|source| CatalogError::Read {
         path: path.to_path_buf(),
         source,
@@ -158,30 +196,57 @@ fn read_manifest(root: &Path, path: &Path) -> Result<Vec<StudyClip>, CatalogErro
     }
     let folder = path.parent().expect("a manifest lies in a folder");
     let mut clips = Vec::new();
+    let mut frames = None;
     for record in &manifest.clips {
         let human = match record.kind {
             ClipKind::Agent => false,
             ClipKind::Human => true,
             ClipKind::SideBySide => continue,
         };
+        // Blind renders hold every clip to one length; a manifest whose
+        // clips differ was not made for a study.
+        match frames {
+            Some(n) if n != record.frames => {
+                return Err(CatalogError::Mismatch {
+                    first: path.to_path_buf(),
+                    second: path.to_path_buf(),
+                    task: manifest.task.clone(),
+                    detail: format!("clips of {n} and {} frames", record.frames),
+                })
+            }
+            _ => frames = Some(record.frames),
+        }
         let name = record.mp4().ok_or_else(|| CatalogError::NoMp4 {
             manifest: path.to_path_buf(),
             caption: record.caption.clone(),
         })?;
         let file = inside(root, path, &folder.join(name))?;
+        let demo_file = match record.start {
+            ClipStart::Demo(_) => manifest.demo_file_sha256.clone(),
+            ClipStart::Seed(_) => None,
+        };
+        let file_tag = demo_file.as_deref().map_or("", |d| &d[..d.len().min(12)]);
         let (source, key) = match human {
             true => {
                 let who = record.who.clone().unwrap_or_else(|| "human".into());
-                let key = format!("{}|{who}|{}", manifest.task, record.start);
+                if who != "human" {
+                    return Err(CatalogError::NotHuman {
+                        path: path.to_path_buf(),
+                        who,
+                    });
+                }
+                let key = format!("{}|{who}|{file_tag}|{}", manifest.task, record.start);
                 (who, key)
             }
             false => {
-                // The run folder tells two runs of one agent and seed apart.
+                // The run folder and policy tell two renders of one agent
+                // and seed apart.
                 let key = format!(
-                    "{}|{}|{}|{}",
+                    "{}|{}|{}|{}|{file_tag}|{}",
                     manifest.task,
                     manifest.agent,
                     manifest.run.display(),
+                    manifest.policy,
                     record.start
                 );
                 (manifest.agent_name.clone(), key)
@@ -193,10 +258,18 @@ fn read_manifest(root: &Path, path: &Path) -> Result<Vec<StudyClip>, CatalogErro
             human,
             task: manifest.task.clone(),
             start: record.start,
+            demo_file,
             file,
         });
     }
-    Ok(clips)
+    let look = Look {
+        camera: manifest.camera.clone(),
+        width: manifest.width,
+        height: manifest.height,
+        fps: manifest.fps,
+        frames: frames.unwrap_or(0),
+    };
+    Ok((manifest.task.clone(), look, clips))
 }
 
 /// `file`, canonical, if it is a readable file inside `root`.

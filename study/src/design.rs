@@ -7,19 +7,21 @@
 //! - A **ranking trial** shows, side by side, the clips that start from one
 //!   demo's initial state: the demo itself and each agent's episode from that
 //!   state (`himaq render --from-demos`), to be ordered from most to least
-//!   human-like. A start with the human's clip and at least one agent's is a
-//!   trial.
+//!   human-like. A start with exactly one human clip and at least one agent's
+//!   is a trial.
 //!
-//! Each participant sees every trial once, in an order drawn for them: the
-//! Turing and the ranking trials each shuffled, then the ranking trials
-//! spread evenly among the Turing ones (so no participant meets all of one
-//! kind first), and the clips of a ranking trial laid out in a shuffled order
-//! (so no source owns the first place on the page).
+//! Each participant sees every trial once, in an order drawn for them: all
+//! Turing trials first, shuffled, then the ranking trials, shuffled, each
+//! with its clips laid out in a shuffled order (so no source owns the first
+//! place on the page). Turing trials come first because a ranking trial
+//! shows a clip among others of its start and says one of them is a
+//! person's: a participant who had ranked a clip would judge it again in its
+//! Turing trial knowing more than the trial shows.
 
 use rand::seq::SliceRandom;
 use rand::Rng;
 
-use crate::catalog::Catalog;
+use crate::catalog::{Catalog, StudyClip};
 use crate::manifest::ClipStart;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -62,25 +64,20 @@ pub fn trials(catalog: &Catalog) -> Vec<TrialSpec> {
             clips: vec![i],
         })
         .collect();
-    let mut starts: Vec<(&str, usize)> = catalog
-        .clips
-        .iter()
-        .filter_map(|c| match c.start {
-            ClipStart::Demo(demo) => Some((c.task.as_str(), demo)),
-            ClipStart::Seed(_) => None,
-        })
-        .collect();
+    // A start: the task, the demo file and the demo's index in it.
+    let start_of = |c: &StudyClip| match c.start {
+        ClipStart::Demo(demo) => Some((c.task.clone(), c.demo_file.clone(), demo)),
+        ClipStart::Seed(_) => None,
+    };
+    let mut starts: Vec<_> = catalog.clips.iter().filter_map(start_of).collect();
     starts.sort();
     starts.dedup();
-    for (task, demo) in starts {
+    for start in starts {
         let at_start: Vec<usize> = (0..catalog.clips.len())
-            .filter(|&i| {
-                let clip = &catalog.clips[i];
-                clip.task == task && clip.start == ClipStart::Demo(demo)
-            })
+            .filter(|&i| start_of(&catalog.clips[i]).as_ref() == Some(&start))
             .collect();
         let humans = at_start.iter().filter(|&&i| catalog.clips[i].human).count();
-        if humans >= 1 && humans < at_start.len() {
+        if humans == 1 && at_start.len() > 1 {
             trials.push(TrialSpec {
                 kind: TrialKind::Ranking,
                 clips: at_start,
@@ -93,15 +90,14 @@ pub fn trials(catalog: &Catalog) -> Vec<TrialSpec> {
 /// One participant's trials: indices into `trials` in the order shown, each
 /// with its clips in the order laid out.
 pub fn participant_order(trials: &[TrialSpec], rng: &mut impl Rng) -> Vec<(usize, Vec<usize>)> {
-    let of_kind = |kind| -> Vec<usize> {
-        (0..trials.len())
+    let mut order = Vec::with_capacity(trials.len());
+    for kind in [TrialKind::Turing, TrialKind::Ranking] {
+        let mut of_kind: Vec<usize> = (0..trials.len())
             .filter(|&i| trials[i].kind == kind)
-            .collect()
-    };
-    let (mut turing, mut ranking) = (of_kind(TrialKind::Turing), of_kind(TrialKind::Ranking));
-    turing.shuffle(rng);
-    ranking.shuffle(rng);
-    let order = interleave(&turing, &ranking);
+            .collect();
+        of_kind.shuffle(rng);
+        order.extend(of_kind);
+    }
     order
         .into_iter()
         .map(|t| {
@@ -112,29 +108,9 @@ pub fn participant_order(trials: &[TrialSpec], rng: &mut impl Rng) -> Vec<(usize
         .collect()
 }
 
-/// `few` spread evenly through `many`: the j-th of `few` goes after
-/// `(j + 1) * many.len() / (few.len() + 1)` of `many`.
-fn interleave(many: &[usize], few: &[usize]) -> Vec<usize> {
-    let (many, few) = match many.len() >= few.len() {
-        true => (many, few),
-        false => (few, many),
-    };
-    let mut out = Vec::with_capacity(many.len() + few.len());
-    let mut taken = 0;
-    for (j, &f) in few.iter().enumerate() {
-        let until = (j + 1) * many.len() / (few.len() + 1);
-        out.extend_from_slice(&many[taken..until]);
-        taken = until;
-        out.push(f);
-    }
-    out.extend_from_slice(&many[taken..]);
-    out
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::catalog::StudyClip;
     use rand::SeedableRng;
 
     fn clip(source: &str, human: bool, start: ClipStart) -> StudyClip {
@@ -144,6 +120,7 @@ mod tests {
             human,
             task: "door".into(),
             start,
+            demo_file: Some("f00d".into()),
             file: "/x.mp4".into(),
         }
     }
@@ -159,6 +136,10 @@ mod tests {
                 clip("human", true, ClipStart::Demo(7)),
                 clip("human", true, ClipStart::Demo(9)),
                 clip("A", false, ClipStart::Seed(100)),
+                // Two human clips of one start are no ranking trial.
+                clip("human", true, ClipStart::Demo(11)),
+                clip("human2", true, ClipStart::Demo(11)),
+                clip("A", false, ClipStart::Demo(11)),
             ],
         }
     }
@@ -167,19 +148,20 @@ mod tests {
     fn every_clip_is_a_turing_trial_and_each_shared_start_a_ranking() {
         let trials = trials(&catalog());
         let turing = trials.iter().filter(|t| t.kind == TrialKind::Turing);
-        assert_eq!(turing.count(), 7);
+        assert_eq!(turing.count(), 10);
         let ranking: Vec<&TrialSpec> = trials
             .iter()
             .filter(|t| t.kind == TrialKind::Ranking)
             .collect();
-        // Demo 9 has no agent beside its human, seed 100 no human.
+        // Demo 9 has no agent beside its human, seed 100 no human, demo 11
+        // two humans.
         assert_eq!(ranking.len(), 2);
         assert_eq!(ranking[0].clips, vec![0, 1, 2]);
         assert_eq!(ranking[1].clips, vec![3, 4]);
     }
 
     #[test]
-    fn a_participant_sees_every_trial_once_with_the_kinds_spread() {
+    fn a_participant_sees_every_trial_once_turing_trials_first() {
         let trials = trials(&catalog());
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         let order = participant_order(&trials, &mut rng);
@@ -191,17 +173,12 @@ mod tests {
             sorted.sort();
             assert_eq!(sorted, trials[*t].clips);
         }
-        // 7 Turing and 2 ranking: the ranking trials sit after 2 and 4 Turing
-        // trials, never first or last.
         let kinds: Vec<TrialKind> = order.iter().map(|(t, _)| trials[*t].kind).collect();
-        assert_eq!(kinds[2], TrialKind::Ranking);
-        assert_eq!(kinds[5], TrialKind::Ranking);
-    }
-
-    #[test]
-    fn interleaving_keeps_every_item() {
-        assert_eq!(interleave(&[1, 2, 3, 4], &[9]), vec![1, 2, 9, 3, 4]);
-        assert_eq!(interleave(&[9], &[1, 2]), vec![1, 9, 2]);
-        assert_eq!(interleave(&[1], &[]), vec![1]);
+        let mut expected = vec![TrialKind::Turing; 10];
+        expected.extend([TrialKind::Ranking; 2]);
+        assert_eq!(kinds, expected);
+        // Drawn per participant.
+        let other = participant_order(&trials, &mut rng);
+        assert_ne!(order, other);
     }
 }

@@ -12,9 +12,12 @@ pub const MANIFEST_FILE: &str = "render.json";
 /// One `himaq render` of one run.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct RenderManifest {
-    /// The run folder the policy came from.
+    /// The run folder the policy came from (canonical).
     pub run: PathBuf,
     pub task: String,
+    /// The demo file's sha256 when demos were rendered or started from: a
+    /// clip's `{"demo": i}` start means demo i of this file.
+    pub demo_file_sha256: Option<String>,
     /// The agent as `himaq report` names it, with the run's seed
     /// ("HiMAQ+RLPD seed 1").
     pub agent: String,

@@ -31,11 +31,18 @@ pub fn landing() -> String {
     )
 }
 
-pub fn error(status: u16, message: &str) -> String {
+/// An error page; `next` links a participant back to their next trial.
+pub fn error(status: u16, message: &str, next: Option<&str>) -> String {
+    let link = next.map_or(String::new(), |next| {
+        format!(
+            "<p><a href=\"{}\" id=\"next\">Go on to your next trial</a></p>",
+            escape(next)
+        )
+    });
     page(
         "Error",
         &format!(
-            "<h1>Error {status}</h1><p class=\"error\" id=\"error\">{}</p>",
+            "<h1>Error {status}</h1><p class=\"error\" id=\"error\">{}</p>{link}",
             escape(message)
         ),
     )
@@ -57,7 +64,7 @@ pub fn trial(token: &str, next: &NextTrial) -> String {
                 "<h1>Human or agent?</h1>\
                  <p>This robot hand was moved either by a person \
                  or by a trained agent. Watch it, then answer.</p>\
-                 <video src=\"{}\" autoplay loop muted playsinline controls width=\"480\"></video>\
+                 <video src=\"{}\" autoplay loop muted playsinline width=\"480\"></video>\
                  <form method=\"post\" action=\"{action}\" id=\"vote\">\
                  <input type=\"hidden\" name=\"trial\" value=\"{}\">\
                  <button name=\"answer\" value=\"human\" id=\"answer-human\">Human</button>\
@@ -84,7 +91,7 @@ pub fn trial(token: &str, next: &NextTrial) -> String {
                     .collect();
                 let _ = write!(
                     body,
-                    "<figure><video src=\"{}\" autoplay loop muted playsinline controls width=\"320\"></video>\
+                    "<figure><video src=\"{}\" autoplay loop muted playsinline width=\"320\"></video>\
                      <figcaption>Clip {letter}: rank <select name=\"rank.{id}\" id=\"rank-{i}\" required>\
                      <option value=\"\">-</option>{options}</select></figcaption></figure>",
                     clip(id)
@@ -171,7 +178,7 @@ pub fn admin(
          <table id=\"participants\"><tr><th>#</th><th>label</th><th>link</th><th>answered</th></tr>"
     );
     for p in participants {
-        let link = format!("{base}/p/{}", p.token);
+        let link = escape(&format!("{base}/p/{}", p.token));
         let _ = write!(
             body,
             "<tr><td>{}</td><td>{}</td><td><a class=\"participant-link\" href=\"{link}\">{link}</a></td><td>{} / {}</td></tr>",

@@ -7,9 +7,15 @@
 //!   share reaches the humans'.
 //! - **Ranking**: per source, the mean rank it was given (1 = judged most
 //!   human-like) with a 95% percentile-bootstrap interval over the votes
-//!   (`himaq_common::metrics::aggregate::bootstrap_ci`), and the pairwise
-//!   win rate: over the ranking votes where both appear, the share in which
-//!   the row's source was ranked above the column's (MAQ's heatmap).
+//!   (`himaq_common::metrics::aggregate::bootstrap_ci`) over the ranks it
+//!   was given, and the pairwise win rate: over every comparison of a clip of
+//!   the row's source with one of the column's in one ranking vote, the share
+//!   in which the row's was ranked above (MAQ's heatmap).
+//!
+//! Every interval treats each judgment as independent. They are not quite:
+//! every participant judges every clip, so judgments cluster by participant
+//! and by clip, and the intervals are narrower than a participant-level
+//! analysis would give; `votes.csv` holds what such an analysis needs.
 //!
 //! The same tables go to the admin page, to CSV and to SVG.
 
@@ -89,8 +95,8 @@ pub fn compute(votes: &[StoredVote], sources: &[String]) -> Results {
             let judged: Vec<(bool, bool)> = votes
                 .iter()
                 .filter_map(|v| v.turing.as_ref())
-                .filter(|(who, _, _)| who == source)
-                .map(|(_, human, verdict)| (*human, *verdict))
+                .filter(|t| &t.source == source)
+                .map(|t| (t.human, t.judged_human))
                 .collect();
             let human = judged.first()?.0;
             let k = judged.iter().filter(|(_, verdict)| *verdict).count();
@@ -234,7 +240,7 @@ impl Results {
         let (width, height) = (left + cell * n as f64 + 60.0, top + cell * n as f64 + 10.0);
         let mut svg = format!(
             "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{width}\" height=\"{height}\" font-family=\"sans-serif\" font-size=\"12\">\n\
-             <text x=\"10\" y=\"18\" font-size=\"14\">P(row ranked more human-like than column) (votes)</text>\n"
+             <text x=\"10\" y=\"18\" font-size=\"14\">P(row ranked more human-like than column) (comparisons)</text>\n"
         );
         for (i, source) in p.sources.iter().enumerate() {
             let centre_y = top + cell * (i as f64 + 0.5);
@@ -305,8 +311,8 @@ pub fn votes_csv(votes: &[StoredVote]) -> String {
     let mut csv = String::from("participant,trial,kind,shown,answer,created\n");
     for v in votes {
         let answer = match (&v.turing, &v.ranking) {
-            (Some((_, _, true)), _) => "human".to_string(),
-            (Some((_, _, false)), _) => "agent".to_string(),
+            (Some(t), _) if t.judged_human => "human".to_string(),
+            (Some(_), _) => "agent".to_string(),
             (None, Some(order)) => order.join(" > "),
             (None, None) => String::new(),
         };
@@ -386,6 +392,7 @@ pub(crate) fn xml_escape(text: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::store::TuringJudgment;
 
     fn turing(who: &str, human: bool, verdict: bool) -> StoredVote {
         StoredVote {
@@ -393,7 +400,11 @@ mod tests {
             trial: 1,
             kind: TrialKind::Turing,
             shown: vec![who.into()],
-            turing: Some((who.into(), human, verdict)),
+            turing: Some(TuringJudgment {
+                source: who.into(),
+                human,
+                judged_human: verdict,
+            }),
             ranking: None,
             created: "0".into(),
         }

@@ -51,6 +51,10 @@ pub struct ServeOptions {
     pub clips: PathBuf,
     pub db: PathBuf,
     pub listen: SocketAddr,
+    /// The address participants reach the study at (e.g. behind a TLS
+    /// proxy), for the links the admin page shows; default
+    /// `http://<the request's Host>`.
+    pub public_url: Option<String>,
 }
 
 /// What every request sees.
@@ -60,6 +64,7 @@ struct Study {
     files: HashMap<String, PathBuf>,
     secret: String,
     sources: Vec<String>,
+    public_url: Option<String>,
 }
 
 /// An error page with its status.
@@ -67,7 +72,25 @@ struct Failure(StatusCode, String);
 
 impl IntoResponse for Failure {
     fn into_response(self) -> Response {
-        (self.0, Html(pages::error(self.0.as_u16(), &self.1))).into_response()
+        (self.0, Html(pages::error(self.0.as_u16(), &self.1, None))).into_response()
+    }
+}
+
+/// A refused vote: its page links the participant back to their next trial.
+struct Refused {
+    failure: Failure,
+    token: String,
+}
+
+impl IntoResponse for Refused {
+    fn into_response(self) -> Response {
+        let Failure(status, message) = self.failure;
+        let next = format!("/p/{}", self.token);
+        (
+            status,
+            Html(pages::error(status.as_u16(), &message, Some(&next))),
+        )
+            .into_response()
     }
 }
 
@@ -85,7 +108,7 @@ impl From<VoteError> for Failure {
     fn from(err: VoteError) -> Failure {
         let status = match &err {
             VoteError::UnknownTrial(_) => StatusCode::NOT_FOUND,
-            VoteError::AlreadyVoted(_) => StatusCode::CONFLICT,
+            VoteError::AlreadyVoted(_) | VoteError::OutOfOrder(_) => StatusCode::CONFLICT,
             VoteError::BadAnswer(_) => StatusCode::BAD_REQUEST,
             VoteError::Db(_) => StatusCode::INTERNAL_SERVER_ERROR,
         };
@@ -110,6 +133,9 @@ pub async fn serve(
         files,
         secret,
         sources: catalog.sources(),
+        public_url: options
+            .public_url
+            .map(|u| u.trim_end_matches('/').to_string()),
     });
     let listener = tokio::net::TcpListener::bind(options.listen)
         .await
@@ -157,10 +183,13 @@ async fn security_headers(mut response: Response) -> Response {
         (header::X_CONTENT_TYPE_OPTIONS, "nosniff"),
         // A participant's or the admin's address never leaves in a Referer.
         (header::REFERRER_POLICY, "no-referrer"),
-        (header::CACHE_CONTROL, "no-store"),
     ] {
         headers.insert(name, HeaderValue::from_static(value));
     }
+    // Pages are never cached; a clip says so itself.
+    headers
+        .entry(header::CACHE_CONTROL)
+        .or_insert(HeaderValue::from_static("no-store"));
     response
 }
 
@@ -208,12 +237,7 @@ async fn participant_page(
     let participant = participant_of(&study, token.clone()).await?;
     let next = with_store(&study, move |store| {
         let next = store.next_trial(participant)?;
-        let total = store
-            .progress()?
-            .into_iter()
-            .find(|p| p.id == participant)
-            .map_or(0, |p| p.total);
-        Ok::<_, StoreError>((next, total))
+        Ok::<_, StoreError>((next, store.trial_count(participant)?))
     })
     .await?;
     Ok(Html(match next {
@@ -226,17 +250,28 @@ async fn vote(
     State(study): State<Arc<Study>>,
     Path(token): Path<String>,
     form: Result<Form<Vec<(String, String)>>, FormRejection>,
-) -> Result<Redirect, Failure> {
+) -> Result<Redirect, Response> {
+    let participant = participant_of(&study, token.clone())
+        .await
+        .map_err(IntoResponse::into_response)?;
+    let refused = |failure| {
+        Refused {
+            failure,
+            token: token.clone(),
+        }
+        .into_response()
+    };
     let Form(fields) = form.map_err(|rejection| {
-        Failure(
+        refused(Failure(
             rejection.status(),
             format!("malformed vote: {}", rejection.body_text()),
-        )
+        ))
     })?;
-    let (trial, answer) =
-        parse_vote(&fields).map_err(|message| Failure(StatusCode::BAD_REQUEST, message))?;
-    let participant = participant_of(&study, token.clone()).await?;
-    with_store(&study, move |store| store.vote(participant, trial, &answer)).await?;
+    let (trial, answer) = parse_vote(&fields)
+        .map_err(|message| refused(Failure(StatusCode::BAD_REQUEST, message)))?;
+    with_store(&study, move |store| store.vote(participant, trial, &answer))
+        .await
+        .map_err(refused)?;
     Ok(Redirect::to(&format!("/p/{token}")))
 }
 
@@ -301,13 +336,29 @@ async fn clip(
         (true, Some(file)) => file.clone(),
         _ => return Err(Failure(StatusCode::NOT_FOUND, "no such clip".into())),
     };
-    // ServeFile answers range requests, as video players make them.
-    let response = ServeFile::new(file).oneshot(request).await.map_err(|_| {
+    // ServeFile answers range requests, as video players make them. A
+    // file's modification time would tell the order clips were rendered in
+    // (a run's agents, then its humans), so it is neither sent nor used.
+    let mut request = request;
+    for name in [
+        header::IF_MODIFIED_SINCE,
+        header::IF_UNMODIFIED_SINCE,
+        header::IF_RANGE,
+    ] {
+        request.headers_mut().remove(name);
+    }
+    let mut response = ServeFile::new(file).oneshot(request).await.map_err(|_| {
         Failure(
             StatusCode::INTERNAL_SERVER_ERROR,
             "the clip could not be read".into(),
         )
     })?;
+    let headers = response.headers_mut();
+    headers.remove(header::LAST_MODIFIED);
+    headers.insert(
+        header::CACHE_CONTROL,
+        HeaderValue::from_static("private, max-age=3600"),
+    );
     Ok(response.map(Body::new))
 }
 
@@ -331,22 +382,23 @@ async fn admin_page(
     headers: HeaderMap,
 ) -> Result<Html<String>, Failure> {
     check_secret(&study, &secret)?;
-    let sources = study.sources.clone();
-    let (participants, results) = with_store(&study, move |store| {
-        let votes = store.votes()?;
-        Ok::<_, StoreError>((store.progress()?, results::compute(&votes, &sources)))
+    // The tables are computed after the store is let go: votes and clips
+    // do not wait for the bootstrap.
+    let (participants, votes) = with_store(&study, |store| {
+        Ok::<_, StoreError>((store.progress()?, store.votes()?))
     })
     .await?;
-    let host = headers
-        .get(header::HOST)
-        .and_then(|h| h.to_str().ok())
-        .unwrap_or("localhost");
-    let base = format!(
-        "http://{}",
-        host.chars()
-            .filter(|c| c.is_ascii_graphic())
-            .collect::<String>()
-    );
+    let results = results::compute(&votes, &study.sources);
+    let base = match &study.public_url {
+        Some(url) => url.clone(),
+        None => {
+            let host = headers
+                .get(header::HOST)
+                .and_then(|h| h.to_str().ok())
+                .unwrap_or("localhost");
+            format!("http://{host}")
+        }
+    };
     Ok(Html(pages::admin(
         &base,
         &study.secret,
@@ -398,15 +450,8 @@ async fn export(
     Path((secret, file)): Path<(String, String)>,
 ) -> Result<Response, Failure> {
     check_secret(&study, &secret)?;
-    let sources = study.sources.clone();
-    let files = with_store(&study, move |store| {
-        let votes = store.votes()?;
-        Ok::<_, StoreError>(results::export_files(
-            &results::compute(&votes, &sources),
-            &votes,
-        ))
-    })
-    .await?;
+    let votes = with_store(&study, |store| store.votes()).await?;
+    let files = results::export_files(&results::compute(&votes, &study.sources), &votes);
     let (name, contents) = files
         .into_iter()
         .find(|(name, _)| *name == file)

@@ -8,10 +8,13 @@ use std::path::{Path, PathBuf};
 
 use rand::seq::SliceRandom;
 use rand::RngCore;
-use rusqlite::{params, Connection, OptionalExtension, TransactionBehavior};
+use rusqlite::{params, Connection, OpenFlags, OptionalExtension, TransactionBehavior};
 
 use crate::catalog::Catalog;
 use crate::design::{self, TrialKind};
+
+/// How long a request waits for another writer's lock before failing.
+const BUSY_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(10);
 
 /// Bumped when the tables change; a database of another version is refused.
 const SCHEMA_VERSION: &str = "1";
@@ -46,11 +49,12 @@ CREATE TABLE assignments (
     UNIQUE (participant, trial)
 );
 CREATE TABLE votes (
-    participant INTEGER NOT NULL REFERENCES participants(id),
-    trial INTEGER NOT NULL REFERENCES trials(id),
+    participant INTEGER NOT NULL,
+    trial INTEGER NOT NULL,
     answer TEXT NOT NULL,
     created TEXT NOT NULL,
-    PRIMARY KEY (participant, trial)
+    PRIMARY KEY (participant, trial),
+    FOREIGN KEY (participant, trial) REFERENCES assignments(participant, trial)
 );
 ";
 
@@ -76,6 +80,8 @@ pub enum VoteError {
     UnknownTrial(i64),
     #[error("trial {0} was already answered; a trial takes one vote")]
     AlreadyVoted(i64),
+    #[error("trial {0} is not the next one; trials are answered in the order shown")]
+    OutOfOrder(i64),
     #[error("{0}")]
     BadAnswer(String),
     #[error("study database: {0}")]
@@ -123,6 +129,16 @@ pub struct ParticipantProgress {
     pub total: usize,
 }
 
+/// A Turing vote: whose clip it was and what the participant judged.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TuringJudgment {
+    pub source: String,
+    /// The clip is a human's.
+    pub human: bool,
+    /// The participant answered "human".
+    pub judged_human: bool,
+}
+
 /// A stored vote with its clips' sources, as the results read it.
 #[derive(Debug, Clone)]
 pub struct StoredVote {
@@ -131,8 +147,7 @@ pub struct StoredVote {
     pub kind: TrialKind,
     /// The sources of the trial's clips in the order they were laid out.
     pub shown: Vec<String>,
-    /// Turing: the clip's source and whether it is a human's, and the verdict.
-    pub turing: Option<(String, bool, bool)>,
+    pub turing: Option<TuringJudgment>,
     /// Ranking: the sources, most human-like first.
     pub ranking: Option<Vec<String>>,
     pub created: String,
@@ -151,12 +166,10 @@ impl Store {
         path: &Path,
         catalog: &Catalog,
     ) -> Result<(Store, HashMap<String, PathBuf>), StoreError> {
-        let fresh = !path.exists();
         let mut store = Store::connect(path)?;
-        if fresh {
-            store.create(catalog)?;
-        } else {
-            store.check_version()?;
+        match store.is_empty()? {
+            true => store.create(catalog)?,
+            false => store.check_version()?,
         }
         let files = store.clip_files(catalog)?;
         Ok((store, files))
@@ -170,9 +183,37 @@ impl Store {
                 detail: "no such file".into(),
             });
         }
-        let store = Store::connect(path)?;
+        // Read-only and as found: exporting changes nothing, not even the
+        // journal mode of a file that turns out not to be a study.
+        let open = |source| StoreError::Open {
+            path: path.to_path_buf(),
+            source,
+        };
+        let conn =
+            Connection::open_with_flags(path, OpenFlags::SQLITE_OPEN_READ_ONLY).map_err(open)?;
+        conn.busy_timeout(BUSY_TIMEOUT).map_err(open)?;
+        let store = Store {
+            conn,
+            path: path.to_path_buf(),
+        };
         store.check_version()?;
         Ok(store)
+    }
+
+    /// Whether the database holds no table at all (a new or empty file).
+    fn is_empty(&self) -> Result<bool, StoreError> {
+        let tables: i64 = self
+            .conn
+            .query_row(
+                "SELECT COUNT(*) FROM sqlite_master WHERE type = 'table'",
+                [],
+                |row| row.get(0),
+            )
+            .map_err(|e| StoreError::NotAStudy {
+                path: self.path.clone(),
+                detail: e.to_string(),
+            })?;
+        Ok(tables == 0)
     }
 
     fn connect(path: &Path) -> Result<Store, StoreError> {
@@ -181,13 +222,22 @@ impl Store {
             source,
         };
         let conn = Connection::open(path).map_err(open)?;
-        conn.pragma_update(None, "journal_mode", "WAL")
+        // Waits for another process's lock before anything else touches the file.
+        conn.busy_timeout(BUSY_TIMEOUT).map_err(open)?;
+        let mode: String = conn
+            .pragma_update_and_check(None, "journal_mode", "WAL", |row| row.get(0))
             .map_err(open)?;
+        if !mode.eq_ignore_ascii_case("wal") {
+            return Err(StoreError::NotAStudy {
+                path: path.to_path_buf(),
+                detail: format!(
+                    "SQLite kept journal mode `{mode}` instead of WAL (a network file system?)"
+                ),
+            });
+        }
         conn.pragma_update(None, "synchronous", "FULL")
             .map_err(open)?;
         conn.pragma_update(None, "foreign_keys", "ON")
-            .map_err(open)?;
-        conn.busy_timeout(std::time::Duration::from_secs(10))
             .map_err(open)?;
         Ok(Store {
             conn,
@@ -374,14 +424,20 @@ impl Store {
             .optional()?)
     }
 
-    /// The first trial in the participant's order without a vote, or none when
-    /// all are answered.
-    pub fn next_trial(&self, participant: i64) -> Result<Option<NextTrial>, StoreError> {
+    /// How many trials the participant was given.
+    pub fn trial_count(&self, participant: i64) -> Result<usize, StoreError> {
         let total: i64 = self.conn.query_row(
             "SELECT COUNT(*) FROM assignments WHERE participant = ?1",
             [participant],
             |row| row.get(0),
         )?;
+        Ok(total as usize)
+    }
+
+    /// The first trial in the participant's order without a vote, or none when
+    /// all are answered.
+    pub fn next_trial(&self, participant: i64) -> Result<Option<NextTrial>, StoreError> {
+        let total = self.trial_count(participant)?;
         let answered: i64 = self.conn.query_row(
             "SELECT COUNT(*) FROM votes WHERE participant = ?1",
             [participant],
@@ -403,7 +459,7 @@ impl Store {
             kind: TrialKind::parse(&kind).expect("the schema checks trial kinds"),
             layout: layout.split(',').map(str::to_string).collect(),
             answered: answered as usize,
-            total: total as usize,
+            total,
         }))
     }
 
@@ -444,6 +500,18 @@ impl Store {
         )?;
         if voted {
             return Err(VoteError::AlreadyVoted(trial));
+        }
+        let next: Option<i64> = tx
+            .query_row(
+                "SELECT a.trial FROM assignments a WHERE a.participant = ?1
+                   AND NOT EXISTS (SELECT 1 FROM votes v WHERE v.participant = a.participant AND v.trial = a.trial)
+                 ORDER BY a.position LIMIT 1",
+                [participant],
+                |row| row.get(0),
+            )
+            .optional()?;
+        if next != Some(trial) {
+            return Err(VoteError::OutOfOrder(trial));
         }
         check_answer(
             TrialKind::parse(&kind).expect("checked kinds"),
@@ -522,8 +590,16 @@ impl Store {
             let shown: Vec<String> = layout.split(',').map(|id| source(id).0).collect();
             let (turing, ranking) = match kind {
                 TrialKind::Turing => {
-                    let (who, human) = source(&layout);
-                    (Some((who, human, answer == "human")), None)
+                    let (source, human) = source(&layout);
+                    let judged_human = answer == "human";
+                    (
+                        Some(TuringJudgment {
+                            source,
+                            human,
+                            judged_human,
+                        }),
+                        None,
+                    )
                 }
                 TrialKind::Ranking => (
                     None,

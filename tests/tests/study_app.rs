@@ -41,6 +41,15 @@ fn clips() -> &'static Path {
                 }
                 let (output, _, stderr) = run(&mut render);
                 assert!(output.status.success(), "{stderr}");
+                // Blind clips all last a full episode: no clip's length tells
+                // who made it.
+                let manifest: serde_json::Value = serde_json::from_str(
+                    &std::fs::read_to_string(clips.join(name).join("render.json")).unwrap(),
+                )
+                .unwrap();
+                for clip in manifest["clips"].as_array().unwrap() {
+                    assert_eq!(clip["frames"], 201, "{clip}");
+                }
             }
             (tmp, clips)
         })
@@ -153,8 +162,8 @@ fn tokens(admin_page: &str) -> Vec<String> {
     found
 }
 
-/// One raw HTTP/1.1 exchange: the status and the body.
-fn exchange(addr: &str, request: &[u8]) -> (u16, String) {
+/// One raw HTTP/1.1 exchange: the whole response, as text.
+fn exchange_raw(addr: &str, request: &[u8]) -> String {
     let mut stream = TcpStream::connect(addr).unwrap();
     stream
         .set_read_timeout(Some(Duration::from_secs(30)))
@@ -162,7 +171,12 @@ fn exchange(addr: &str, request: &[u8]) -> (u16, String) {
     stream.write_all(request).unwrap();
     let mut response = Vec::new();
     stream.read_to_end(&mut response).unwrap();
-    let text = String::from_utf8_lossy(&response).into_owned();
+    String::from_utf8_lossy(&response).into_owned()
+}
+
+/// One raw HTTP/1.1 exchange: the status and the body.
+fn exchange(addr: &str, request: &[u8]) -> (u16, String) {
+    let text = exchange_raw(addr, request);
     let status = text
         .split(' ')
         .nth(1)
@@ -444,11 +458,45 @@ fn bad_requests_get_clear_errors_and_lose_no_vote() {
     assert_eq!(status, 409);
     assert!(body.contains("already answered"), "{body}");
 
-    let second = read_page(&get(addr, &format!("/p/{token}")).1);
+    assert!(body.contains("Go on to your next trial"), "{body}");
+    let second_body = get(addr, &format!("/p/{token}")).1;
+    let second = read_page(&second_body);
     let trial = match &second {
         Page::Turing(t) | Page::Ranking(t, _) => t.clone(),
         Page::Done => unreachable!(),
     };
+    // Trials are answered in the order drawn: any other unanswered one is
+    // refused.
+    let first_trial = match &first {
+        Page::Turing(t) | Page::Ranking(t, _) => t.clone(),
+        Page::Done => unreachable!(),
+    };
+    let later = (1..=TRIALS)
+        .map(|t| t.to_string())
+        .find(|t| *t != trial && *t != first_trial)
+        .unwrap();
+    let (status, body) = post(addr, &vote, &format!("trial={later}&answer=human"));
+    assert_eq!(status, 409, "{body}");
+    assert!(body.contains("not the next one"), "{body}");
+    // A clip carries no modification time (it would tell the render order).
+    let clip = second_body
+        .split("/clip/")
+        .nth(1)
+        .and_then(|rest| rest.split('"').next())
+        .unwrap();
+    let response = exchange_raw(
+        addr,
+        format!("GET /p/{token}/clip/{clip} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n")
+            .as_bytes(),
+    );
+    let head = response
+        .split("\r\n\r\n")
+        .next()
+        .unwrap()
+        .to_ascii_lowercase();
+    assert!(head.starts_with("http/1.1 200"), "{head}");
+    assert!(head.contains("content-type: video/mp4"), "{head}");
+    assert!(!head.contains("last-modified"), "{head}");
     for (form, status, says) in [
         (String::from("trial=1"), 400, "neither an answer nor ranks"),
         ("answer=human".into(), 400, "no trial"),
@@ -622,6 +670,26 @@ fn captioned_clips_other_clips_and_files_outside_the_folder_are_refused() {
     let (output, _, stderr) = serve(&copy, &tmp.path().join("b.sqlite"));
     assert!(!output.status.success());
     assert!(stderr.contains("outside the clip folder"), "{stderr}");
+
+    let expert = manifest.replace("\"who\": \"human\"", "\"who\": \"expert (DAPG policy)\"");
+    assert_ne!(expert, manifest);
+    std::fs::write(&manifest_path, &expert).unwrap();
+    let (output, _, stderr) = serve(&copy, &tmp.path().join("e.sqlite"));
+    assert!(!output.status.success());
+    assert!(stderr.contains("not human"), "{stderr}");
+
+    // Another run rendered at another size would stand out.
+    std::fs::write(&manifest_path, &manifest).unwrap();
+    copy_tree(&clips().join("bc-b"), &copy.join("bc-b"));
+    let other = copy.join("bc-b/render.json");
+    let resized = std::fs::read_to_string(&other)
+        .unwrap()
+        .replace("\"width\": 64", "\"width\": 96");
+    std::fs::write(&other, resized).unwrap();
+    let (output, _, stderr) = serve(&copy, &tmp.path().join("f.sqlite"));
+    assert!(!output.status.success());
+    assert!(stderr.contains("render door differently"), "{stderr}");
+    std::fs::remove_dir_all(copy.join("bc-b")).unwrap();
 
     std::fs::write(&manifest_path, "{ not json").unwrap();
     let (output, _, stderr) = serve(&copy, &tmp.path().join("c.sqlite"));
