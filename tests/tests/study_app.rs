@@ -337,11 +337,7 @@ async fn a_participant_completes_turing_and_ranking_trials_in_chromium() {
                 .unwrap();
             ranking += 1;
         }
-        browser
-            .wait()
-            .for_element(css("#progress, #done"))
-            .await
-            .unwrap();
+        next_page(&browser, &progress).await;
         if trial == 2 {
             // Stopping and coming back: the link resumes at the next trial.
             browser.goto(&link).await.unwrap();
@@ -369,6 +365,29 @@ async fn a_participant_completes_turing_and_ranking_trials_in_chromium() {
     let _ = driver.kill();
     let _ = driver.wait();
     server.stop();
+}
+
+/// Waits until the browser shows the page after the one whose progress line
+/// said `before`: a later trial, or the thank-you page. (A click returns
+/// before the form's navigation is done; the old page's elements are still
+/// there to be found.)
+async fn next_page(browser: &fantoccini::Client, before: &str) {
+    let began = Instant::now();
+    loop {
+        if browser.find(css("#done")).await.is_ok() {
+            return;
+        }
+        if let Ok(element) = browser.find(css("#progress")).await {
+            if element.text().await.is_ok_and(|now| now != before) {
+                return;
+            }
+        }
+        assert!(
+            began.elapsed() < Duration::from_secs(30),
+            "no page after `{before}`"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
 }
 
 /// The text of the element `selector` finds.
