@@ -6,6 +6,7 @@
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
+use std::os::unix::process::CommandExt as _;
 use std::process::{Child, Command, Stdio};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
@@ -294,7 +295,7 @@ async fn a_participant_completes_turing_and_ranking_trials_in_chromium() {
     let tmp = tempfile::tempdir().unwrap();
     let server = Server::start(clips(), &tmp.path().join("study.sqlite"));
     let token = server.invite(1).remove(0);
-    let (mut driver, webdriver) = start_chromedriver();
+    let (driver, webdriver) = start_chromedriver();
     let browser = connect_browser(&webdriver, tmp.path()).await;
     let shots = std::env::var_os("HIMAQ_STUDY_SCREENSHOTS").map(PathBuf::from);
 
@@ -362,8 +363,7 @@ async fn a_participant_completes_turing_and_ranking_trials_in_chromium() {
     assert!(ranking_table.contains("mean rank"), "{ranking_table}");
     screenshot(&browser, shots.as_deref(), "study-admin.png").await;
     browser.close().await.unwrap();
-    let _ = driver.kill();
-    let _ = driver.wait();
+    drop(driver);
     server.stop();
 }
 
@@ -405,19 +405,34 @@ fn css(selector: &str) -> fantoccini::Locator<'_> {
     fantoccini::Locator::Css(selector)
 }
 
+/// chromedriver and the Chromium it starts, in a process group of their
+/// own: dropped (the test passed or panicked), the whole group is killed.
+struct Driver(Child);
+
+impl Drop for Driver {
+    fn drop(&mut self) {
+        // SAFETY: kill(2) on the process group our own child leads.
+        unsafe { libc::kill(-(self.0.id() as i32), libc::SIGKILL) };
+        let _ = self.0.wait();
+    }
+}
+
 /// Debian's chromedriver on a free port; its address.
-fn start_chromedriver() -> (Child, String) {
+fn start_chromedriver() -> (Driver, String) {
     let port = std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()
         .local_addr()
         .unwrap()
         .port();
-    let driver = Command::new("chromedriver")
-        .arg(format!("--port={port}"))
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("chromedriver runs (scripts/setup.sh installs chromium-driver)");
+    let driver = Driver(
+        Command::new("chromedriver")
+            .arg(format!("--port={port}"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .process_group(0)
+            .spawn()
+            .expect("chromedriver runs (scripts/setup.sh installs chromium-driver)"),
+    );
     let began = Instant::now();
     while TcpStream::connect(("127.0.0.1", port)).is_err() {
         assert!(
