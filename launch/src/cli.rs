@@ -238,9 +238,10 @@ pub struct RenderArgs {
     /// A demo file or folder (default: the run's data.demos, HIMAQ_DEMOS, ...).
     #[arg(long)]
     pub demos: Option<PathBuf>,
-    /// Start agent episode i from the i-th test-split demo's initial state
-    /// instead of an evaluation seed, so agents and humans share starts (a
-    /// study's ranking trials compare clips of one start).
+    /// Start agent episode i from demo i's initial state (the run's test
+    /// split, or --demo-indices) instead of an evaluation seed, so agents and
+    /// humans share starts (a study's ranking trials compare clips of one
+    /// start).
     #[arg(long)]
     pub from_demos: bool,
     /// The demos (indices in the demo file, comma-separated) to render with

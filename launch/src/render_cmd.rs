@@ -4,7 +4,7 @@
 //! from their initial states and each agent episode beside one of them. A
 //! `render.json` lists every clip (what it shows, its start, success, frames)
 //! and the rendering rate. `--blind` draws no caption and `--from-demos`
-//! starts agent episodes from the test demos' initial states: the clips a
+//! starts agent episodes from demos' initial states: the clips a
 //! study (`himaq study serve`) shows.
 
 use std::path::{Path, PathBuf};

@@ -5,7 +5,7 @@
 use std::fmt::Write as _;
 
 use crate::design::TrialKind;
-use crate::results::{xml_escape as escape, Results};
+use crate::results::{xml_escape as escape, Results, EXPORT_FILES};
 use crate::store::{NextTrial, ParticipantProgress};
 
 const STYLE: &str = "body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}\
@@ -158,16 +158,15 @@ pub fn admin(
             r.high
         );
     }
+    let exports: Vec<String> = EXPORT_FILES
+        .iter()
+        .map(|name| format!("<a href=\"{admin}/export/{name}\">{name}</a>"))
+        .collect();
     let _ = write!(
         body,
-        "</table><h2>Pairwise win rates</h2>{}\
-         <p>Export: <a href=\"{admin}/export/turing.csv\">turing.csv</a> · \
-         <a href=\"{admin}/export/ranking.csv\">ranking.csv</a> · \
-         <a href=\"{admin}/export/pairwise.csv\">pairwise.csv</a> · \
-         <a href=\"{admin}/export/votes.csv\">votes.csv</a> · \
-         <a href=\"{admin}/export/heatmap.svg\">heatmap.svg</a> · \
-         <a href=\"{admin}/export/results.json\">results.json</a></p>",
-        results.heatmap_svg()
+        "</table><h2>Pairwise win rates</h2>{}<p>Export: {}</p>",
+        results.heatmap_svg(),
+        exports.join(" · ")
     );
     let _ = write!(
         body,

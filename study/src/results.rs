@@ -333,19 +333,27 @@ pub fn votes_csv(votes: &[StoredVote]) -> String {
     csv
 }
 
-/// The export's files: name and contents.
+/// The export's files, in the order they are listed.
+pub const EXPORT_FILES: [&str; 6] = [
+    "turing.csv",
+    "ranking.csv",
+    "pairwise.csv",
+    "votes.csv",
+    "heatmap.svg",
+    "results.json",
+];
+
+/// The export's files ([`EXPORT_FILES`]): name and contents.
 pub fn export_files(results: &Results, votes: &[StoredVote]) -> Vec<(&'static str, String)> {
-    vec![
-        ("turing.csv", results.turing_csv()),
-        ("ranking.csv", results.ranking_csv()),
-        ("pairwise.csv", results.pairwise_csv()),
-        ("votes.csv", votes_csv(votes)),
-        ("heatmap.svg", results.heatmap_svg()),
-        (
-            "results.json",
-            serde_json::to_string_pretty(&results.to_json()).expect("JSON of plain values"),
-        ),
-    ]
+    let contents = [
+        results.turing_csv(),
+        results.ranking_csv(),
+        results.pairwise_csv(),
+        votes_csv(votes),
+        results.heatmap_svg(),
+        serde_json::to_string_pretty(&results.to_json()).expect("JSON of plain values"),
+    ];
+    EXPORT_FILES.into_iter().zip(contents).collect()
 }
 
 /// Writes [`export_files`] into `out`, each file atomically.

@@ -235,15 +235,14 @@ async fn participant_page(
     Path(token): Path<String>,
 ) -> Result<Html<String>, Failure> {
     let participant = participant_of(&study, token.clone()).await?;
-    let next = with_store(&study, move |store| {
-        let next = store.next_trial(participant)?;
-        Ok::<_, StoreError>((next, store.trial_count(participant)?))
+    let page = with_store(&study, move |store| {
+        Ok::<_, StoreError>(match store.next_trial(participant)? {
+            Some(next) => pages::trial(&token, &next),
+            None => pages::finished(store.trial_count(participant)?),
+        })
     })
     .await?;
-    Ok(Html(match next {
-        (Some(next), _) => pages::trial(&token, &next),
-        (None, total) => pages::finished(total),
-    }))
+    Ok(Html(page))
 }
 
 async fn vote(
