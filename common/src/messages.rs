@@ -7,7 +7,7 @@
 //! header and payload), checked on receipt.
 
 use iceoryx2::prelude::ZeroCopySend;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// "HMQ1" little-endian: marks a HiMAQ transition.
 pub const TRANSITION_MAGIC: u32 = 0x3151_4d48;
@@ -349,7 +349,7 @@ impl Weights {
 }
 
 /// Commands from the launcher or learner to actors.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ZeroCopySend)]
 #[repr(C)]
 pub struct Control {
     /// One of the `Control::*` command codes.
@@ -381,7 +381,7 @@ impl Control {
 }
 
 /// A sign of life from an actor, with its counters.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
 #[repr(C)]
 pub struct Heartbeat {
     pub actor_id: u32,
@@ -398,7 +398,7 @@ pub struct Heartbeat {
 }
 
 /// One finished episode, for metrics.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
 #[repr(C)]
 pub struct EpisodeSummary {
     pub actor_id: u32,

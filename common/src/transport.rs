@@ -43,13 +43,24 @@ fn ipc_err(what: &'static str) -> impl Fn(&dyn std::fmt::Debug) -> TransportErro
     }
 }
 
+/// Names the iceoryx2 file prefix of every process started with it: processes
+/// with different prefixes share no service, as on two hosts (the remote-actor
+/// tests run two "hosts" on one machine so).
+pub const IPC_PREFIX_ENV: &str = "HIMAQ_IPC_PREFIX";
+
 /// The process's node. Signal handling stays with the process (the launcher and
 /// the binaries install their own), and dead nodes of crashed runs are cleaned.
 pub fn node(name: &str) -> Result<IpcNode, TransportError> {
     set_log_level_from_env_or(LogLevel::Error);
     let node_name = NodeName::new(name).map_err(|e| ipc_err("node name")(&e))?;
+    let mut config = Config::global_config().clone();
+    if let Ok(prefix) = std::env::var(IPC_PREFIX_ENV) {
+        config.global.prefix =
+            FileName::new(prefix.as_bytes()).map_err(|e| ipc_err(IPC_PREFIX_ENV)(&e))?;
+    }
     let node = NodeBuilder::new()
         .name(&node_name)
+        .config(&config)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .map_err(|e| ipc_err("node")(&e))?;
@@ -210,13 +221,29 @@ impl TransitionSender {
     /// sent to no subscriber would be lost): a transition is either delivered or
     /// this fails after [`BACKPRESSURE_TIMEOUT`].
     pub fn send(&self, transition: &Transition) -> Result<(), TransportError> {
+        self.send_with(|out| transition.encode_into(out))
+    }
+
+    /// Sends a transition already encoded (a bridge forwarding one it checked
+    /// with [`Transition::decode`]), as [`Self::send`] does.
+    pub fn send_encoded(&self, encoded: &[u8]) -> Result<(), TransportError> {
+        if encoded.len() != self.len {
+            return Err(TransportError::Decode(DecodeError::Length {
+                expected: self.len,
+                found: encoded.len(),
+            }));
+        }
+        self.send_with(|out| out.copy_from_slice(encoded))
+    }
+
+    fn send_with(&self, encode: impl Fn(&mut [u8])) -> Result<(), TransportError> {
         let started = std::time::Instant::now();
         loop {
             let mut sample = self
                 .publisher
                 .loan_slice(self.len)
                 .map_err(|e| ipc_err("loan")(&e))?;
-            transition.encode_into(sample.payload_mut());
+            encode(sample.payload_mut());
             let delivered = sample.send().map_err(|e| ipc_err("send transition")(&e))?;
             if delivered > 0 {
                 return Ok(());
@@ -260,6 +287,19 @@ impl TransitionReceiver {
             .receive()
             .map_err(|e| ipc_err("receive transition")(&e))?;
         Ok(sample.map(|s| Transition::decode(s.payload())))
+    }
+
+    /// The next transition's bytes as they came, if one is waiting, handed to
+    /// `take` (a bridge forwards them unparsed; the far side checks them).
+    pub fn try_recv_encoded<R>(
+        &self,
+        take: impl FnOnce(&[u8]) -> R,
+    ) -> Result<Option<R>, TransportError> {
+        let sample = self
+            .subscriber
+            .receive()
+            .map_err(|e| ipc_err("receive transition")(&e))?;
+        Ok(sample.map(|s| take(s.payload())))
     }
 }
 

@@ -61,6 +61,12 @@ pub enum Command {
         after_help = "Examples:\n  himaq train                                   # HiMAQ+RLPD on door, one actor per core\n  himaq train --actors 2 --steps 20000 --pretrained runs/door-pretrain-l2-s1-...\n  himaq train --algo iql --levels 2 --seed 10\n  himaq train --algo rlpd --actions primitive --set primitive_rlpd.updates_per_step=1  # RLPD on primitive actions\n  himaq train --resume runs/door-rlpd-l2-s1-...   # continue a stopped run\n  himaq train --from-offline runs/door-iql-l2-s1-... --set iql.temperature=1\n  himaq train --protocol ours                   # this project's semantics, not MAQ's code's\n  himaq train --set train.time_limit=bootstrap  # the paper protocol with one row switched\n\nCtrl-C stops the actors, lets the learner checkpoint, and exits 0; --resume goes on from there."
     )]
     Train(TrainArgs),
+    /// This host's actors for a run whose learner is on another host (`himaq
+    /// train --listen` there).
+    #[command(
+        after_help = "Example:\n  himaq actors --connect tcp/learner-host:7447 --run 1a2b3c --actors 8 --secret-file ~/.himaq/secret\n\nThe run id is in the learner's <run>/runtime.json and its log; the secret file holds one user:password line (chmod 600). See docs/remote-actors.md."
+    )]
+    Actors(ActorsArgs),
     /// Send a control command to the actors of a live run.
     #[command(
         after_help = "Examples:\n  himaq control runs/door-rlpd-l2-s1-... pause\n  himaq control runs/door-rlpd-l2-s1-... evaluate --episodes 10"
@@ -161,6 +167,35 @@ impl PretrainArgs {
 /// A TOML string literal (paths may hold characters TOML would misread).
 fn toml_string(text: &str) -> String {
     toml::Value::String(text.to_string()).to_string()
+}
+
+#[derive(Debug, Args)]
+pub struct ActorsArgs {
+    /// The learner host's Zenoh endpoint (its `--listen`, with its address).
+    #[arg(long)]
+    pub connect: String,
+    /// The run id (the learner's <run>/runtime.json).
+    #[arg(long)]
+    pub run: String,
+    /// Actor processes on this host (default: one per core).
+    #[arg(long)]
+    pub actors: Option<u32>,
+    /// A file with one `user:password` line the learner host accepts (mode 600).
+    #[arg(long)]
+    pub secret_file: Option<PathBuf>,
+    /// The name this host joins under; joining again under it gets its actor
+    /// ids back (default: the hostname).
+    #[arg(long)]
+    pub host: Option<String>,
+    /// The local folder for this host's actors (default runs/remote-<run>-<host>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Seconds to wait for the learner host at the start.
+    #[arg(long, default_value_t = 30)]
+    pub connect_timeout_s: u64,
+    /// Seconds without the learner host after which this host stops.
+    #[arg(long, default_value_t = 120)]
+    pub learner_timeout_s: u64,
 }
 
 #[derive(Debug, Args)]
@@ -353,6 +388,10 @@ pub struct TrainArgs {
     /// --steps, --actors and --set, without repeating the offline updates.
     #[arg(long, conflicts_with_all = ["task", "algo", "actions", "levels", "seed", "pretrained", "demos", "resume", "protocol", "config"])]
     pub from_offline: Option<PathBuf>,
+    /// Also accept actors from other hosts on this Zenoh endpoint
+    /// (`tcp/0.0.0.0:7447`); needs `cluster.secret_file` (see docs/remote-actors.md).
+    #[arg(long)]
+    pub listen: Option<String>,
     #[command(flatten)]
     pub config: ConfigArgs,
 }
@@ -372,6 +411,7 @@ impl TrainArgs {
         push("codebook.levels", self.levels.map(|l| l.to_string()));
         push("runtime.actors", self.actors.map(|a| a.to_string()));
         push("run.seed", self.seed.map(|s| s.to_string()));
+        push("cluster.listen", self.listen.as_deref().map(toml_string));
         push("train.macro_decisions", self.steps.map(|s| s.to_string()));
         push(
             "train.pretrained",

@@ -1,5 +1,6 @@
 //! `himaq`: the one command users run. See `himaq --help`.
 
+mod actors_cmd;
 mod bc_train;
 mod bench_cmd;
 mod bench_soak;
@@ -31,6 +32,7 @@ fn main() -> std::process::ExitCode {
         cli::Command::Bench(args) => bench_cmd::run(&args),
         cli::Command::Pretrain(args) => pretrain_cmd::run(&args),
         cli::Command::Train(args) => train_cmd::run(&args),
+        cli::Command::Actors(args) => actors_cmd::run(&args),
         cli::Command::Control(args) => control_cmd::run(&args),
         cli::Command::Eval(args) => eval_cmd::run(&args),
         cli::Command::Render(args) => render_cmd::run(&args),

@@ -150,7 +150,12 @@ async fn supervise_async(
             .max(Duration::from_secs(20)),
         slots: Vec::new(),
     };
-    actors.start(resume_generation.unwrap_or(0))?;
+    actors.start(0..cfg.runtime.actors as u32, resume_generation.unwrap_or(0))?;
+    // Actors on other hosts reach the run through this host's bridge.
+    let mut bridge = match &cfg.cluster.listen {
+        Some(_) => Some(spawn_learner_bridge(run_dir, &run_id)?),
+        None => None,
+    };
 
     let mut tick = tokio::time::interval(TICK);
     let learner_status = loop {
@@ -162,6 +167,10 @@ async fn supervise_async(
         actors.take_heartbeats(&health)?;
         if let Some(status) = learner.poll(&node, &control)? {
             break Some(status);
+        }
+        if let Some(status) = bridge.as_mut().map(Child::try_wait).transpose()?.flatten() {
+            tracing::error!("the bridge to other hosts stopped ({status}): their actors are cut off; training goes on with this host's");
+            bridge = None;
         }
         if actors.slots.iter().all(|slot| slot.finished) {
             tracing::info!("every actor stopped: stopping the run");
@@ -180,6 +189,10 @@ async fn supervise_async(
         if let Some(child) = slot.child.as_mut() {
             stop_with_grace(child, ACTOR_GRACE).await;
         }
+    }
+    // The bridge tells the other hosts the run is over as it stops.
+    if let Some(child) = bridge.as_mut() {
+        stop_with_grace(child, ACTOR_GRACE).await;
     }
     // None: stopped while a crashed learner waited for its restart.
     let learner_status = match (learner_status, learner.child.as_mut()) {
@@ -336,6 +349,137 @@ fn binaries() -> anyhow::Result<(std::path::PathBuf, std::path::PathBuf)> {
     Ok((learner_bin, actor_bin))
 }
 
+/// The bridge binary, beside this one.
+pub fn bridge_binary() -> anyhow::Result<std::path::PathBuf> {
+    let bin = std::env::current_exe()?
+        .parent()
+        .context("binary folder")?
+        .join("himaq-bridge");
+    anyhow::ensure!(
+        bin.is_file(),
+        "{} is missing: build the workspace (cargo build --release --workspace --bins)",
+        bin.display()
+    );
+    Ok(bin)
+}
+
+fn spawn_learner_bridge(run_dir: &Path, run_id: &str) -> anyhow::Result<Child> {
+    let child = child_command(&bridge_binary()?, None)
+        .arg("learner")
+        .arg("--run-dir")
+        .arg(run_dir)
+        .args(["--run-id", run_id])
+        .spawn()
+        .context("starting the bridge to other hosts")?;
+    tracing::info!(
+        pid = child.id().unwrap_or(0),
+        "bridge to other hosts started"
+    );
+    Ok(child)
+}
+
+/// `himaq actors`: this host's share of a run on another host. The bridge
+/// (started with `bridge_args`) joins the run and lays out `run_dir`; the
+/// actors it was given are then started, watched and restarted as `himaq
+/// train` does, until the bridge ends (the run is over, or the learner host
+/// was lost) or Ctrl-C.
+pub fn supervise_actor_host(
+    bridge_args: &[std::ffi::OsString],
+    run_dir: &Path,
+) -> anyhow::Result<ExitCode> {
+    use himaq_bridge::actor_host::{Joined, JOINED_FILE};
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?
+        .block_on(async move {
+            let (_, actor_bin) = binaries()?;
+            let (mut interrupt, mut terminate_signal) = (
+                unix_signal(SignalKind::interrupt())?,
+                unix_signal(SignalKind::terminate())?,
+            );
+            let joined_file = run_dir.join(JOINED_FILE);
+            let _ = std::fs::remove_file(&joined_file);
+            let mut bridge = child_command(&bridge_binary()?, None)
+                .args(bridge_args)
+                .spawn()
+                .context("starting the bridge")?;
+            // Joined once the bridge has written the run folder.
+            while !joined_file.is_file() {
+                if let Some(status) = bridge.try_wait()? {
+                    anyhow::bail!("could not join the run ({status}): see the bridge's error above");
+                }
+                tokio::select! {
+                    _ = tokio::time::sleep(Duration::from_millis(50)) => {}
+                    _ = interrupt.recv() => { stop_with_grace(&mut bridge, ACTOR_GRACE).await; return Ok(ExitCode::FAILURE); }
+                }
+            }
+            let joined: Joined = serde_json::from_str(&std::fs::read_to_string(&joined_file)?)
+                .with_context(|| format!("reading {}", joined_file.display()))?;
+            let cfg: &TrainConfig =
+                &himaq_common::config::resolve(Some(&run_dir.join("config.toml")), &[])?;
+            let shape = RunShape::for_run(cfg)?;
+            let node = transport::node("actor-host")?;
+            let health = transport::HeartbeatReceiver::new(&node, &joined.run_id, &shape)?;
+            let mut actors = ActorPool {
+                launch: ActorLaunch {
+                    cfg,
+                    binary: actor_bin,
+                    run_dir,
+                    run_id: &joined.run_id,
+                    cores: std::thread::available_parallelism()
+                        .map(|n| n.get())
+                        .unwrap_or(1),
+                },
+                timeout: Duration::from_millis(cfg.runtime.heartbeat_timeout_ms),
+                startup_grace: Duration::from_millis(cfg.runtime.heartbeat_timeout_ms)
+                    .max(Duration::from_secs(20)),
+                slots: Vec::new(),
+            };
+            let first = joined.first_actor_id;
+            actors.start(first..first + joined.actors, joined.generation)?;
+            let mut tick = tokio::time::interval(TICK);
+            let bridge_status = loop {
+                tokio::select! {
+                    _ = tick.tick() => {}
+                    _ = interrupt.recv() => { tracing::info!("Ctrl-C: stopping this host's actors"); break None; }
+                    _ = terminate_signal.recv() => { tracing::info!("SIGTERM: stopping this host's actors"); break None; }
+                }
+                actors.take_heartbeats(&health)?;
+                if let Some(status) = bridge.try_wait()? {
+                    break Some(status);
+                }
+                actors.restart_the_failed().await?;
+            };
+            for slot in &mut actors.slots {
+                if let Some(child) = slot.child.as_mut() {
+                    stop_with_grace(child, ACTOR_GRACE).await;
+                }
+            }
+            let status = match bridge_status {
+                Some(status) => status,
+                None => stop_with_grace(&mut bridge, ACTOR_GRACE)
+                    .await
+                    .context("waiting for the bridge")?,
+            };
+            drop(health);
+            node.try_cleanup_dead_nodes();
+            match status.code() {
+                Some(0) => {
+                    tracing::info!("this host's share of the run is over");
+                    Ok(ExitCode::SUCCESS)
+                }
+                Some(3) => {
+                    tracing::error!("the learner host was lost: this host's actors stopped");
+                    Ok(ExitCode::FAILURE)
+                }
+                _ => {
+                    tracing::error!("the bridge failed ({status})");
+                    Ok(ExitCode::FAILURE)
+                }
+            }
+        })
+}
+
 /// The run's actor processes, one slot per actor id.
 struct ActorPool<'a> {
     launch: ActorLaunch<'a>,
@@ -388,8 +532,8 @@ impl ActorLaunch<'_> {
 
 impl ActorPool<'_> {
     /// One actor per id, all of `generation`.
-    fn start(&mut self, generation: u64) -> anyhow::Result<()> {
-        for id in 0..self.launch.cfg.runtime.actors as u32 {
+    fn start(&mut self, ids: std::ops::Range<u32>, generation: u64) -> anyhow::Result<()> {
+        for id in ids {
             let mut slot = ActorSlot {
                 id,
                 child: None,

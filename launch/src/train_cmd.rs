@@ -60,6 +60,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
         cfg.data.demos = Some(source.path.canonicalize()?);
     }
     cfg.run.out = Some(dir.canonicalize()?);
+    check_cluster(&mut cfg)?;
     std::fs::write(dir.join("config.toml"), config::to_toml(&cfg))?;
     crate::provenance::record(&dir, "train")?;
     if cfg.train.algo == Algorithm::Bc {
@@ -91,7 +92,8 @@ fn resume(args: &TrainArgs, dir: &Path) -> anyhow::Result<ExitCode> {
         file.display()
     );
     let overrides = changes_to_a_run(args);
-    let cfg: TrainConfig = config::resolve(Some(&file), &overrides)?;
+    let mut cfg: TrainConfig = config::resolve(Some(&file), &overrides)?;
+    check_cluster(&mut cfg)?;
     anyhow::ensure!(
         cfg.train.algo != Algorithm::Bc,
         "{} is a behaviour cloning run, which trains in one go: start a new one (--set bc.epochs=N for longer)",
@@ -157,6 +159,7 @@ fn from_offline(args: &TrainArgs, source: &Path) -> anyhow::Result<ExitCode> {
         serde_json::to_string_pretty(&serde_json::json!({ "offline_stage_of": source }))?,
     )?;
     cfg.run.out = Some(dir.canonicalize()?);
+    check_cluster(&mut cfg)?;
     std::fs::write(dir.join("config.toml"), config::to_toml(&cfg))?;
     crate::provenance::record(&dir, "from-offline")?;
     let state = checkpoint::load_state(&checkpoints)?;
@@ -181,7 +184,27 @@ fn changes_to_a_run(args: &TrainArgs) -> Vec<String> {
     if let Some(actors) = args.actors {
         overrides.push(format!("runtime.actors={actors}"));
     }
+    if let Some(listen) = &args.listen {
+        overrides.push(format!("cluster.listen={listen:?}"));
+    }
     overrides
+}
+
+/// A listening run's credentials, checked now (owner-only, well-formed) rather
+/// than in the bridge, and named by an absolute path for it.
+fn check_cluster(cfg: &mut TrainConfig) -> anyhow::Result<()> {
+    if cfg.cluster.listen.is_none() {
+        return Ok(());
+    }
+    if let Some(file) = &cfg.cluster.secret_file {
+        himaq_bridge::secret::read(file)?;
+        cfg.cluster.secret_file = Some(file.canonicalize()?);
+    } else {
+        tracing::warn!(
+            "cluster.allow_unauthenticated: any host that reaches the endpoint may join this run"
+        );
+    }
+    Ok(())
 }
 
 /// Copies the plain files of one folder into another (created).

@@ -12,6 +12,8 @@ use crate::config::{DecoderInput, TrainConfig};
 
 pub const WEIGHTS_FILE: &str = "codebook.safetensors";
 pub const META_FILE: &str = "codebook.json";
+/// Every file a saved codebook is made of (what another host needs to load it).
+pub const CHECKPOINT_FILES: [&str; 2] = [META_FILE, WEIGHTS_FILE];
 
 /// `codebook.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -14,7 +14,8 @@ mod model;
 pub mod reinit;
 
 pub use checkpoint::{
-    pretrained_run, CodebookLoadError, CodebookMeta, PretrainedError, META_FILE, WEIGHTS_FILE,
+    pretrained_run, CodebookLoadError, CodebookMeta, PretrainedError, CHECKPOINT_FILES, META_FILE,
+    WEIGHTS_FILE,
 };
 pub use losses::{LossWeights, Losses};
 pub use model::{CodebookShape, MacroVqVae, Quantized};

@@ -90,6 +90,8 @@ pub struct TrainConfig {
     /// IQL over primitive actions.
     pub primitive_iql: ContinuousIqlConfig,
     pub runtime: RuntimeSection,
+    /// Actors on other hosts.
+    pub cluster: ClusterSection,
     pub log: LogSection,
 }
 
@@ -108,6 +110,7 @@ impl Default for TrainConfig {
             primitive_sac: ContinuousSacConfig::sac(),
             primitive_iql: Default::default(),
             runtime: Default::default(),
+            cluster: Default::default(),
             log: Default::default(),
         }
     }
@@ -138,6 +141,7 @@ impl RunKind for TrainConfig {
             });
         }
         self.runtime.validate()?;
+        self.cluster.validate()?;
         self.log.validate()
     }
 }

@@ -504,6 +504,71 @@ impl RuntimeSection {
     }
 }
 
+/// Actors on other hosts (`himaq train --listen`, `himaq actors --connect`): a
+/// bridge process on each host carries the run's services over Zenoh, so actor
+/// and learner keep speaking iceoryx2 on their own host (docs/remote-actors.md).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ClusterSection {
+    /// The Zenoh endpoint the learner host listens on for actor hosts
+    /// (`tcp/0.0.0.0:7447`); none: this host only.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub listen: Option<String>,
+    /// Actor slots offered to other hosts, over all of them. Their ids follow
+    /// the local actors'; a host that comes back gets its own slots again.
+    pub remote_actors: usize,
+    /// A file of `user:password` lines: a peer is accepted only with one of them
+    /// (Zenoh's user-password authentication, a challenge: the password never
+    /// crosses the wire). Readable by its owner only. Never on the command line.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub secret_file: Option<PathBuf>,
+    /// Accept peers without credentials: for a network where every host is
+    /// trusted. Off, a listening learner without `secret_file` refuses to start.
+    pub allow_unauthenticated: bool,
+    /// A remote actor host silent this long is reported gone; the run trains on.
+    pub host_timeout_ms: u64,
+}
+
+impl Default for ClusterSection {
+    fn default() -> Self {
+        Self {
+            listen: None,
+            remote_actors: 8,
+            secret_file: None,
+            allow_unauthenticated: false,
+            host_timeout_ms: 10_000,
+        }
+    }
+}
+
+impl ClusterSection {
+    pub(super) fn validate(&self) -> Result<(), ConfigError> {
+        in_range("cluster.remote_actors", self.remote_actors, 1, 1024)?;
+        in_range(
+            "cluster.host_timeout_ms",
+            self.host_timeout_ms,
+            100,
+            600_000,
+        )?;
+        let Some(listen) = &self.listen else {
+            return Ok(());
+        };
+        if !listen.starts_with("tcp/") {
+            return Err(ConfigError::Invalid {
+                key: "cluster.listen".into(),
+                message: format!("`{listen}` is not a Zenoh TCP endpoint such as tcp/0.0.0.0:7447"),
+            });
+        }
+        if self.secret_file.is_none() && !self.allow_unauthenticated {
+            return Err(ConfigError::Invalid {
+                key: "cluster.secret_file".into(),
+                message: "a listening learner needs credentials for its peers (a file of user:password lines), or cluster.allow_unauthenticated = true on a trusted network".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
 /// Logs and metrics.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
