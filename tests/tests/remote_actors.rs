@@ -2,11 +2,14 @@
 //! "hosts" on this machine, each with its own iceoryx2 prefix (so no shared
 //! memory is shared), joined over Zenoh on the loopback address. A learner with
 //! one local actor accepts one remote actor; peers without the credentials, or
-//! naming another run, are refused.
+//! naming another run, are refused; the link is cut and restored through a
+//! proxy this test owns; the actor host is killed with `kill -9`.
 
 use std::os::unix::fs::PermissionsExt;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use himaq_tests::{binary, door_demos, pretrain_small};
@@ -105,8 +108,147 @@ fn secret_file(path: &Path, line: &str) {
     std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600)).unwrap();
 }
 
-#[test]
-fn a_remote_actor_trains_beside_a_local_one() {
+/// A learner host (host a: the learner and one local actor) listening on
+/// `endpoint` with `secret`, and what a test needs of it.
+struct LearnerHost {
+    guard: Guard,
+    run: PathBuf,
+    log: PathBuf,
+    run_id: String,
+}
+
+impl LearnerHost {
+    fn start(tmp: &Path, pretrained: &Path, endpoint: &str, secret: &Path) -> Self {
+        let run = tmp.join("run");
+        let log = tmp.join("learner.log");
+        let mut command = on_host("a");
+        command
+            .args([
+                "train", "--actors", "1", "--steps", "1000000", "--listen", endpoint,
+            ])
+            .arg("--pretrained")
+            .arg(pretrained)
+            .arg("--out")
+            .arg(&run)
+            .args([
+                "--set",
+                &format!("cluster.secret_file={:?}", secret.display().to_string()),
+            ]);
+        for set in [
+            "log.interval_s=0.5",
+            "train.warmup_decisions=50",
+            "runtime.publish_weights_every=20",
+            "train.hidden_dim=64",
+            "sac.batch_size=32",
+            "train.eval_every_decisions=100000",
+            "cluster.host_timeout_ms=2000",
+        ] {
+            command.args(["--set", set]);
+        }
+        let guard = spawn_logged(command, &log);
+        let started = Instant::now();
+        let run_id = loop {
+            let runtime: Option<Value> = std::fs::read_to_string(run.join("runtime.json"))
+                .ok()
+                .and_then(|t| serde_json::from_str(&t).ok());
+            if let Some(id) = runtime.and_then(|r| r["run_id"].as_str().map(String::from)) {
+                break id;
+            }
+            assert!(
+                started.elapsed() < Duration::from_secs(120),
+                "no runtime.json; log:\n{}",
+                read(&log)
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        };
+        Self {
+            guard,
+            run,
+            log,
+            run_id,
+        }
+    }
+
+    fn bridge(&self) -> Value {
+        std::fs::read_to_string(self.run.join("bridge.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+            .unwrap_or(Value::Null)
+    }
+
+    fn metrics(&self) -> Value {
+        read(&self.run.join("metrics.jsonl"))
+            .lines()
+            .last()
+            .and_then(|l| serde_json::from_str(l).ok())
+            .unwrap_or(Value::Null)
+    }
+
+    /// Waits until `done` holds of the bridge's stats and the learner's log,
+    /// failing with both hosts' logs.
+    fn wait_for(&self, what: &str, other_log: &Path, done: impl Fn(&Value, &str) -> bool) {
+        let started = Instant::now();
+        while !done(&self.bridge(), &read(&self.log)) {
+            assert!(
+                started.elapsed() < Duration::from_secs(180),
+                "timed out waiting for {what}; bridge {}\nactor host log:\n{}\nlearner log:\n{}",
+                self.bridge(),
+                read(other_log),
+                read(&self.log)
+            );
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+
+    /// Ctrl-C: the run ends cleanly.
+    fn stop(&mut self) {
+        assert!(
+            self.guard.0.try_wait().unwrap().is_none(),
+            "the run ended early:\n{}",
+            read(&self.log)
+        );
+        // SAFETY: our own child.
+        unsafe { libc::kill(self.guard.0.id() as i32, libc::SIGINT) };
+        let status = wait_exit(&mut self.guard.0, Duration::from_secs(120), &self.log);
+        assert!(
+            status.success(),
+            "learner host failed:\n{}",
+            read(&self.log)
+        );
+    }
+
+    /// Intact, ordered transitions from the local actor and the remote one.
+    fn check_clean_stream(&self) {
+        let metrics = self.metrics();
+        assert_eq!(metrics["corrupt_transitions"], 0, "{metrics}");
+        assert_eq!(metrics["order_violations"], 0, "{metrics}");
+        for actor in ["0", "1"] {
+            let sent = metrics["transitions_per_actor"][actor]
+                .as_u64()
+                .unwrap_or(0);
+            assert!(sent > 0, "actor {actor} was not learnt from: {metrics}");
+        }
+        let bridge = self.bridge();
+        for dropped in [
+            "dropped_malformed",
+            "dropped_unknown_actor",
+            "dropped_wrong_run",
+        ] {
+            assert_eq!(bridge[dropped], 0, "{dropped}: {bridge}");
+        }
+        assert_eq!(bridge["hosts"][0]["host"], "hostb", "{bridge}");
+        assert_eq!(bridge["hosts"][0]["first_actor_id"], 1, "{bridge}");
+    }
+}
+
+fn bridged(bridge: &Value) -> u64 {
+    bridge["transitions"].as_u64().unwrap_or(0)
+}
+
+/// The runs of this file share the two cores: one at a time.
+static ONE_RUN: Mutex<()> = Mutex::new(());
+
+fn setup() -> (tempfile::TempDir, PathBuf, PathBuf, String) {
     let demos = door_demos();
     let tmp = tempfile::tempdir().unwrap();
     let pretrained = tmp.path().join("pretrain");
@@ -114,87 +256,33 @@ fn a_remote_actor_trains_beside_a_local_one() {
     let secret = tmp.path().join("secret");
     secret_file(&secret, "hostb:correct-horse-battery\n");
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    (tmp, pretrained, secret, endpoint)
+}
 
-    // Host a: the learner and one local actor, listening.
-    let run = tmp.path().join("run");
-    let learner_log = tmp.path().join("learner.log");
-    let mut learner = on_host("a");
-    learner
-        .args([
-            "train", "--actors", "1", "--steps", "1000000", "--listen", &endpoint,
-        ])
-        .arg("--pretrained")
-        .arg(&pretrained)
-        .arg("--out")
-        .arg(&run)
-        .args([
-            "--set",
-            &format!("cluster.secret_file={:?}", secret.display().to_string()),
-        ])
-        .args([
-            "--set",
-            "log.interval_s=0.5",
-            "--set",
-            "train.warmup_decisions=50",
-        ])
-        .args([
-            "--set",
-            "runtime.publish_weights_every=20",
-            "--set",
-            "train.hidden_dim=64",
-        ])
-        .args([
-            "--set",
-            "sac.batch_size=32",
-            "--set",
-            "train.eval_every_decisions=100000",
-        ]);
-    let mut learner = spawn_logged(learner, &learner_log);
-    let started = Instant::now();
-    let run_id = loop {
-        let runtime: Option<Value> = std::fs::read_to_string(run.join("runtime.json"))
-            .ok()
-            .and_then(|t| serde_json::from_str(&t).ok());
-        if let Some(id) = runtime.and_then(|r| r["run_id"].as_str().map(String::from)) {
-            break id;
-        }
-        assert!(
-            started.elapsed() < Duration::from_secs(120),
-            "no runtime.json; log:\n{}",
-            read(&learner_log)
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    };
+#[test]
+fn a_remote_actor_trains_beside_a_local_one() {
+    let _one = ONE_RUN.lock().unwrap_or_else(|e| e.into_inner());
+    let (tmp, pretrained, secret, endpoint) = setup();
+    let mut learner = LearnerHost::start(tmp.path(), &pretrained, &endpoint, &secret);
 
     // Host b, with the credentials: one remote actor joins the run.
-    let remote = tmp.path().join("remote");
     let remote_log = tmp.path().join("remote.log");
     let mut actors = spawn_logged(
-        actor_host(&endpoint, &run_id, Some(&secret), &remote),
+        actor_host(
+            &endpoint,
+            &learner.run_id,
+            Some(&secret),
+            &tmp.path().join("remote"),
+        ),
         &remote_log,
     );
-    let bridged = || -> u64 {
-        std::fs::read_to_string(run.join("bridge.json"))
-            .ok()
-            .and_then(|t| serde_json::from_str::<Value>(&t).ok())
-            .and_then(|b| b["transitions"].as_u64())
-            .unwrap_or(0)
-    };
-    let started = Instant::now();
-    while bridged() < 200 {
-        assert!(
-            started.elapsed() < Duration::from_secs(180),
-            "no remote transitions; actor host log:\n{}\nlearner log:\n{}",
-            read(&remote_log),
-            read(&learner_log)
-        );
-        std::thread::sleep(Duration::from_millis(200));
-    }
+    learner.wait_for("remote transitions", &remote_log, |b, _| bridged(b) >= 200);
 
-    // Other peers, refused while the run goes on: no credentials, a wrong password,
-    // another run's id.
+    // Other peers, refused while the run goes on: no credentials, a wrong
+    // password, another run's id.
     let wrong = tmp.path().join("wrong");
     secret_file(&wrong, "hostb:wrong\n");
+    let run_id = learner.run_id.clone();
     for (what, secret, id, says) in [
         ("no credentials", None, run_id.as_str(), "Unable to connect"),
         (
@@ -220,21 +308,10 @@ fn a_remote_actor_trains_beside_a_local_one() {
         assert!(read(&log).contains(says), "{what}: {}", read(&log));
         eprintln!("{what}: refused as expected");
     }
-    assert!(
-        learner.0.try_wait().unwrap().is_none(),
-        "the run ended early"
-    );
 
     // Ctrl-C on the learner host ends the run; host b hears of it, stops its
     // actor and exits cleanly.
-    // SAFETY: our own child.
-    unsafe { libc::kill(learner.0.id() as i32, libc::SIGINT) };
-    let status = wait_exit(&mut learner.0, Duration::from_secs(120), &learner_log);
-    assert!(
-        status.success(),
-        "learner host failed:\n{}",
-        read(&learner_log)
-    );
+    learner.stop();
     let status = wait_exit(&mut actors.0, Duration::from_secs(60), &remote_log);
     assert!(
         status.success(),
@@ -246,37 +323,129 @@ fn a_remote_actor_trains_beside_a_local_one() {
         "{}",
         read(&remote_log)
     );
-
-    let metrics: Value = serde_json::from_str(
-        read(&run.join("metrics.jsonl"))
-            .lines()
-            .last()
-            .expect("metrics"),
-    )
-    .unwrap();
-    assert_eq!(metrics["corrupt_transitions"], 0, "{metrics}");
-    assert_eq!(metrics["order_violations"], 0, "{metrics}");
-    for actor in ["0", "1"] {
-        let sent = metrics["transitions_per_actor"][actor]
-            .as_u64()
-            .unwrap_or(0);
-        assert!(sent > 0, "actor {actor} was not learnt from: {metrics}");
-    }
-    let bridge: Value = serde_json::from_str(&read(&run.join("bridge.json"))).unwrap();
-    assert!(bridge["transitions"].as_u64().unwrap() > 0, "{bridge}");
-    for dropped in [
-        "dropped_malformed",
-        "dropped_unknown_actor",
-        "dropped_wrong_run",
-        "dropped_after_gap",
-    ] {
-        assert_eq!(bridge[dropped], 0, "{dropped}: {bridge}");
-    }
-    assert_eq!(bridge["hosts"][0]["host"], "hostb", "{bridge}");
-    assert_eq!(bridge["hosts"][0]["first_actor_id"], 1, "{bridge}");
+    learner.check_clean_stream();
+    assert_eq!(
+        learner.bridge()["dropped_after_gap"],
+        0,
+        "{}",
+        learner.bridge()
+    );
     assert!(
-        !read(&learner_log).contains("correct-horse-battery")
+        !read(&learner.log).contains("correct-horse-battery")
             && !read(&remote_log).contains("correct-horse-battery"),
         "the password reached a log"
+    );
+}
+
+/// A TCP relay between the actor host and the learner host that the test can
+/// cut (every connection closed, new ones refused) and restore: a link that
+/// drops and comes back.
+struct Relay {
+    port: u16,
+    open: Arc<AtomicBool>,
+    links: Arc<Mutex<Vec<std::net::TcpStream>>>,
+}
+
+impl Relay {
+    fn start(to: u16) -> Self {
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let port = listener.local_addr().unwrap().port();
+        let open = Arc::new(AtomicBool::new(true));
+        let links = Arc::new(Mutex::new(Vec::new()));
+        let (accept_open, accept_links) = (open.clone(), links.clone());
+        std::thread::spawn(move || {
+            for incoming in listener.incoming().flatten() {
+                if !accept_open.load(Ordering::SeqCst) {
+                    continue; // dropped: the peer sees its connection closed
+                }
+                let Ok(outgoing) = std::net::TcpStream::connect(("127.0.0.1", to)) else {
+                    continue;
+                };
+                let mut links = accept_links.lock().unwrap();
+                links.push(incoming.try_clone().unwrap());
+                links.push(outgoing.try_clone().unwrap());
+                for (mut from, mut into) in [
+                    (incoming.try_clone().unwrap(), outgoing.try_clone().unwrap()),
+                    (outgoing, incoming),
+                ] {
+                    std::thread::spawn(move || {
+                        let _ = std::io::copy(&mut from, &mut into);
+                        let _ = into.shutdown(std::net::Shutdown::Both);
+                    });
+                }
+            }
+        });
+        Self { port, open, links }
+    }
+
+    fn cut(&self) {
+        self.open.store(false, Ordering::SeqCst);
+        for link in self.links.lock().unwrap().drain(..) {
+            let _ = link.shutdown(std::net::Shutdown::Both);
+        }
+    }
+
+    fn restore(&self) {
+        self.open.store(true, Ordering::SeqCst);
+    }
+}
+
+#[test]
+fn the_link_drops_and_comes_back_then_the_actor_host_is_killed() {
+    let _one = ONE_RUN.lock().unwrap_or_else(|e| e.into_inner());
+    let (tmp, pretrained, secret, endpoint) = setup();
+    let mut learner = LearnerHost::start(tmp.path(), &pretrained, &endpoint, &secret);
+    let port: u16 = endpoint.rsplit(':').next().unwrap().parse().unwrap();
+    let relay = Relay::start(port);
+    let remote_log = tmp.path().join("remote.log");
+    let mut actors = spawn_logged(
+        actor_host(
+            &format!("tcp/127.0.0.1:{}", relay.port),
+            &learner.run_id,
+            Some(&secret),
+            &tmp.path().join("remote"),
+        ),
+        &remote_log,
+    );
+    learner.wait_for("remote transitions", &remote_log, |b, _| bridged(b) >= 200);
+
+    // The link drops for 4 s: the learner host reports host b silent and
+    // trains on; the Zenoh client reconnects once the link is back.
+    relay.cut();
+    learner.wait_for("host b reported silent", &remote_log, |_, log| {
+        log.contains("actor host silent")
+    });
+    let before = bridged(&learner.bridge());
+    std::thread::sleep(Duration::from_secs(2));
+    relay.restore();
+    learner.wait_for("host b back", &remote_log, |b, log| {
+        log.contains("actor host heard from again") && bridged(b) > before + 200
+    });
+    assert!(
+        actors.0.try_wait().unwrap().is_none(),
+        "{}",
+        read(&remote_log)
+    );
+
+    // kill -9 of host b's launcher (its bridge and actor die with it): the
+    // learner host reports it silent and trains on with its own actor.
+    // SAFETY: our own child.
+    unsafe { libc::kill(actors.0.id() as i32, libc::SIGKILL) };
+    let _ = actors.0.wait();
+    let silent_before = read(&learner.log).matches("actor host silent").count();
+    learner.wait_for("host b silent again", &remote_log, |_, log| {
+        log.matches("actor host silent").count() > silent_before
+    });
+    let local = |m: &Value| m["transitions_per_actor"]["0"].as_u64().unwrap_or(0);
+    let local_before = local(&learner.metrics());
+    learner.wait_for("the local actor going on", &remote_log, |_, _| {
+        local(&learner.metrics()) > local_before + 200
+    });
+    learner.stop();
+    learner.check_clean_stream();
+    let bridge = learner.bridge();
+    eprintln!(
+        "after the cut: lost in flight {}, dropped after a gap {}",
+        bridge["lost_in_flight"], bridge["dropped_after_gap"]
     );
 }
