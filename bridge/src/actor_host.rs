@@ -354,15 +354,20 @@ fn downlink(
         .wait()
         .map_err(zenoh_err("end subscriber"))?;
     let mut version = 0;
+    // Forwarded as they came: each actor checks the checksum as it takes them
+    // (a corrupt message is dropped and counted there); one of another size
+    // is refused here.
+    let expected_len = Weights::wire_len(shape.policy_params);
     let mut publish = |bytes: &[u8]| -> Result<(), BridgeError> {
-        match Weights::decode(bytes) {
-            Ok(w) if w.version > version && w.params.len() == shape.policy_params => {
-                weights.send(w.version, &w.params)?;
-                version = w.version;
-                BridgeStats::add(&stats.weights, 1);
+        match Weights::peek_version(bytes) {
+            Some(v) if bytes.len() == expected_len => {
+                if v > version {
+                    weights.send_encoded(bytes)?;
+                    version = v;
+                    BridgeStats::add(&stats.weights, 1);
+                }
             }
-            Ok(_) => {}
-            Err(_) => BridgeStats::add(&stats.dropped_malformed, 1),
+            _ => BridgeStats::add(&stats.dropped_malformed, 1),
         }
         Ok(())
     };

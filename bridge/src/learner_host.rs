@@ -7,8 +7,8 @@
 //!   transitions and episodes services. A full learner makes the local send
 //!   wait, which stops this thread taking from Zenoh's bounded queue, which
 //!   stops Zenoh reading the link: backpressure reaches the remote actors;
-//! - outbound: local weights (latest wins: a congested link drops an old
-//!   broadcast, never queues it) and control -> Zenoh;
+//! - outbound: local weights (latest wins: while a slow link takes one
+//!   broadcast, only the newest waiting is sent next) and control -> Zenoh;
 //! - Zenoh's own threads answer join and latest-weights queries and note
 //!   heartbeats (never blocked by the inbound backlog);
 //! - the caller's: every second, the stats file and which hosts went silent.
@@ -489,9 +489,13 @@ fn outbound(
     let keys = &shared.keys;
     let mut weights = transport::WeightsReceiver::new(&node, &keys.run_id, &shape)?;
     let control = transport::ControlReceiver::new(&node, &keys.run_id, &shape)?;
+    // Blocking, not dropping: Zenoh fragments a policy (a megabyte) and would
+    // drop such a message whole under congestion. Latest-wins holds all the
+    // same: while a put waits, newer broadcasts replace older ones locally
+    // (`try_latest` takes only the newest).
     let weights_out = session
         .declare_publisher(keys.weights.clone())
-        .congestion_control(CongestionControl::Drop)
+        .congestion_control(CongestionControl::Block)
         .priority(Priority::DataHigh)
         .wait()
         .map_err(zenoh_err("weights publisher"))?;
@@ -503,9 +507,7 @@ fn outbound(
         .map_err(zenoh_err("control publisher"))?;
     while !stop.load(Ordering::Relaxed) {
         let mut idle = true;
-        if let Some(w) = weights.try_latest()? {
-            let mut bytes = vec![0; himaq_common::messages::Weights::wire_len(w.params.len())];
-            himaq_common::messages::Weights::encode_into(w.version, &w.params, &mut bytes);
+        if let Some(bytes) = weights.try_latest_encoded()? {
             *shared.latest_weights.lock().unwrap() = Some(bytes.clone());
             weights_out
                 .put(bytes)
@@ -524,7 +526,8 @@ fn outbound(
             idle = false;
         }
         if idle {
-            std::thread::sleep(Duration::from_millis(2));
+            // A broadcast waits half this on average before it leaves.
+            std::thread::sleep(Duration::from_micros(500));
         }
     }
     Ok(())

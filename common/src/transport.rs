@@ -51,10 +51,16 @@ pub const IPC_PREFIX_ENV: &str = "HIMAQ_IPC_PREFIX";
 /// The process's node. Signal handling stays with the process (the launcher and
 /// the binaries install their own), and dead nodes of crashed runs are cleaned.
 pub fn node(name: &str) -> Result<IpcNode, TransportError> {
+    node_with_prefix(name, std::env::var(IPC_PREFIX_ENV).ok().as_deref())
+}
+
+/// [`node`] under iceoryx2 file prefix `prefix` (none: iceoryx2's own), whatever
+/// [`IPC_PREFIX_ENV`] says: one process standing on two "hosts" (a benchmark).
+pub fn node_with_prefix(name: &str, prefix: Option<&str>) -> Result<IpcNode, TransportError> {
     set_log_level_from_env_or(LogLevel::Error);
     let node_name = NodeName::new(name).map_err(|e| ipc_err("node name")(&e))?;
     let mut config = Config::global_config().clone();
-    if let Ok(prefix) = std::env::var(IPC_PREFIX_ENV) {
+    if let Some(prefix) = prefix {
         config.global.prefix =
             FileName::new(prefix.as_bytes()).map_err(|e| ipc_err(IPC_PREFIX_ENV)(&e))?;
     }
@@ -324,11 +330,29 @@ impl WeightsSender {
 
     pub fn send(&self, version: u64, params: &[f32]) -> Result<(), TransportError> {
         assert_eq!(params.len(), self.params, "policy size fixed for the run");
+        self.send_with(|out| Weights::encode_into(version, params, out))
+    }
+
+    /// Sends a weights message as another host's bridge received it: of the
+    /// run's size, else refused; its checksum is checked by each actor that
+    /// takes it (a corrupt one is dropped and counted there).
+    pub fn send_encoded(&self, encoded: &[u8]) -> Result<(), TransportError> {
+        let len = Weights::wire_len(self.params);
+        if encoded.len() != len {
+            return Err(TransportError::Decode(DecodeError::Length {
+                expected: len,
+                found: encoded.len(),
+            }));
+        }
+        self.send_with(|out| out.copy_from_slice(encoded))
+    }
+
+    fn send_with(&self, encode: impl FnOnce(&mut [u8])) -> Result<(), TransportError> {
         let mut sample = self
             .publisher
             .loan_slice(Weights::wire_len(self.params))
             .map_err(|e| ipc_err("loan")(&e))?;
-        Weights::encode_into(version, params, sample.payload_mut());
+        encode(sample.payload_mut());
         sample.send().map_err(|e| ipc_err("send weights")(&e))?;
         Ok(())
     }
@@ -366,6 +390,26 @@ impl WeightsReceiver {
             last_version: 0,
             corrupt: 0,
         })
+    }
+
+    /// The newest weights message as it came, if one newer than the last taken
+    /// arrived (never blocks; not decoded: a bridge forwards it, the far
+    /// side's actors check it).
+    pub fn try_latest_encoded(&mut self) -> Result<Option<Vec<u8>>, TransportError> {
+        let mut newest: Option<Vec<u8>> = None;
+        while let Some(sample) = self
+            .subscriber
+            .receive()
+            .map_err(|e| ipc_err("receive weights")(&e))?
+        {
+            if let Some(v) =
+                Weights::peek_version(sample.payload()).filter(|&v| v > self.last_version)
+            {
+                self.last_version = v;
+                newest = Some(sample.payload().to_vec());
+            }
+        }
+        Ok(newest)
     }
 
     /// Newer weights than the last taken, if any arrived (never blocks).

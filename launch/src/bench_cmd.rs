@@ -355,6 +355,14 @@ fn print_emd(
 }
 
 fn transport(args: &BenchTransportArgs) -> anyhow::Result<ExitCode> {
+    if args.remote {
+        let r = crate::bench_remote::run(args.seconds)?;
+        match args.json {
+            true => println!("{}", serde_json::to_string(&r)?),
+            false => crate::bench_remote::print(&r),
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
     let r = crate::bench_transport::run(args.seconds, args.repeats)?;
     if args.json {
         println!("{}", serde_json::to_string(&r)?);

@@ -43,7 +43,7 @@ pub struct TransportReport {
     pub learner_updates_per_s: f64,
 }
 
-fn make_actor(actor_id: u32) -> anyhow::Result<MacroActor> {
+pub(crate) fn make_actor(actor_id: u32) -> anyhow::Result<MacroActor> {
     let task = Task::Door;
     tch::manual_seed(0);
     let codebook = MacroVqVae::new(

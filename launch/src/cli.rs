@@ -446,8 +446,11 @@ pub enum BenchCommand {
         after_help = "Example:\n  himaq bench codebook --threads 2 --epochs 3\n\nThe PyTorch side needs `scripts/setup.sh --with-torch-reference` (4.7 GB)."
     )]
     Codebook(BenchCodebookArgs),
-    /// The runtime's cost: publishing overhead, weight-broadcast latency, actor scaling.
-    #[command(after_help = "Example:\n  himaq bench transport --seconds 5")]
+    /// The runtime's cost: publishing overhead, weight-broadcast latency, actor
+    /// scaling; with --remote, the bridge between hosts next to shared memory.
+    #[command(
+        after_help = "Examples:\n  himaq bench transport --seconds 5\n  himaq bench transport --remote --seconds 5"
+    )]
     Transport(BenchTransportArgs),
     /// Gradient updates per second of each RL algorithm (the learner without actors).
     #[command(after_help = "Example:\n  himaq bench learner --threads 1 --seconds 5")]
@@ -547,6 +550,10 @@ pub struct BenchTransportArgs {
     /// Interleaved repetitions of the overhead measurement (the best is kept).
     #[arg(long, default_value_t = 3)]
     pub repeats: usize,
+    /// Across hosts instead: the Zenoh bridge (two bridge processes on the
+    /// loopback address) next to local shared memory.
+    #[arg(long)]
+    pub remote: bool,
     #[arg(long)]
     pub json: bool,
 }

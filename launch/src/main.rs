@@ -3,6 +3,7 @@
 mod actors_cmd;
 mod bc_train;
 mod bench_cmd;
+mod bench_remote;
 mod bench_soak;
 mod bench_transport;
 mod cli;
