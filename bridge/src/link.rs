@@ -86,3 +86,20 @@ pub fn connect(
         ),
     })
 }
+
+/// Listens on `endpoint` once and lets go (`himaq doctor --listen`).
+pub fn probe_listen(endpoint: &str, secret_file: Option<&Path>) -> Result<(), BridgeError> {
+    let session = listen(endpoint, secret_file)?;
+    session.close().wait().map_err(zenoh_err("closing"))
+}
+
+/// Connects to `endpoint` once, presenting `credentials`, and lets go
+/// (`himaq doctor --connect`): reachable, and the credentials accepted.
+pub fn probe_connect(
+    endpoint: &str,
+    credentials: Option<&Credentials>,
+    timeout: Duration,
+) -> Result<(), BridgeError> {
+    let session = connect(endpoint, credentials, timeout)?;
+    session.close().wait().map_err(zenoh_err("closing"))
+}

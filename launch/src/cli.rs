@@ -731,6 +731,16 @@ pub struct DoctorArgs {
     /// Demo file or folder to look in (else HIMAQ_DEMOS, ~/.local/share/himaq/demos, the shipped data/demos/).
     #[arg(long)]
     pub demos: Option<PathBuf>,
+    /// A learner host: check that this Zenoh endpoint can be listened on.
+    #[arg(long)]
+    pub listen: Option<String>,
+    /// An actor host: check that this learner host's endpoint is reached and
+    /// accepts the credentials of --secret-file.
+    #[arg(long, conflicts_with = "listen")]
+    pub connect: Option<String>,
+    /// The credentials file for --listen or --connect (checked too).
+    #[arg(long)]
+    pub secret_file: Option<PathBuf>,
 }
 
 #[derive(Debug, Subcommand)]

@@ -69,6 +69,10 @@ pub fn run(args: &DoctorArgs) -> anyhow::Result<ExitCode> {
         check_demos(args.demos.as_deref()),
         check_rendering(&assets_dir),
     ];
+    let mut checks = checks;
+    if args.listen.is_some() || args.connect.is_some() || args.secret_file.is_some() {
+        checks.push(check_cluster(args));
+    }
     let failed = checks.iter().any(|check| check.status == Status::Fail);
     if args.json {
         println!("{}", serde_json::json!({ "ok": !failed, "checks": checks }));
@@ -383,5 +387,44 @@ fn check_demos(explicit: Option<&Path>) -> Check {
             "record expert demonstrations with `himaq demos record --task <task>` (DAPG's shipped policies), or get <task>-v0_demos.pickle from hand_dapg (dapg/demonstrations/) or D4RL's <task>-human-v1.hdf5 and put it in {}, or set HIMAQ_DEMOS",
             demos::default_dir().display()
         ),
+    )
+}
+
+/// The credentials file, then the endpoint: listened on (a learner host) or
+/// reached and accepted (an actor host).
+fn check_cluster(args: &DoctorArgs) -> Check {
+    const NAME: &str = "cluster";
+    let credentials = match args.secret_file.as_deref().map(himaq_bridge::secret::read) {
+        None => None,
+        Some(Ok(entries)) => Some(entries),
+        Some(Err(err)) => {
+            return Check::problem(
+                NAME,
+                Status::Fail,
+                err.to_string(),
+                "one user:password line per peer, chmod 600",
+            );
+        }
+    };
+    let users = credentials.as_ref().map_or(0, Vec::len);
+    if let Some(endpoint) = &args.listen {
+        if credentials.is_none() {
+            return Check::problem(NAME, Status::Fail, "a listening learner needs --secret-file", "give the file of user:password lines its peers present (or set cluster.allow_unauthenticated on a trusted network)");
+        }
+        return match himaq_bridge::link::probe_listen(endpoint, args.secret_file.as_deref()) {
+            Ok(()) => Check::ok(NAME, format!("can listen on {endpoint}; {users} user(s) may join")),
+            Err(err) => Check::problem(NAME, Status::Fail, err.to_string(), "free the port or pick another, and open it (TCP) in the firewall for the actor hosts"),
+        };
+    }
+    if let Some(endpoint) = &args.connect {
+        let presented = credentials.as_ref().and_then(|c| c.first());
+        return match himaq_bridge::link::probe_connect(endpoint, presented, Duration::from_secs(5)) {
+            Ok(()) => Check::ok(NAME, format!("reached {endpoint} and was accepted")),
+            Err(err) => Check::problem(NAME, Status::Fail, err.to_string(), "start `himaq train --listen` there, open its port, and use a user:password line of its cluster.secret_file"),
+        };
+    }
+    Check::ok(
+        NAME,
+        format!("credentials file well-formed and private ({users} user(s))"),
     )
 }

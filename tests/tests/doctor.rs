@@ -109,3 +109,54 @@ fn doctor_refuses_a_demo_path_that_does_not_exist() {
         "{stdout}"
     );
 }
+
+/// `himaq doctor --json` with `args`: the report and the cluster check.
+fn cluster_check(args: &[&str]) -> Value {
+    let (_, stdout, stderr) = run(binary("himaq").args(["doctor", "--json"]).args(args));
+    let report: Value = serde_json::from_str(&stdout)
+        .unwrap_or_else(|err| panic!("not JSON ({err}): {stdout}\n{stderr}"));
+    report["checks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["name"] == "cluster")
+        .unwrap_or_else(|| panic!("no cluster check in {report}"))
+        .clone()
+}
+
+#[test]
+fn doctor_checks_the_cluster_endpoint_and_credentials() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = tempfile::tempdir().unwrap();
+    let secret = dir.path().join("secret");
+    std::fs::write(&secret, "hostb:pw\n").unwrap();
+    std::fs::set_permissions(&secret, std::fs::Permissions::from_mode(0o600)).unwrap();
+    let secret_arg = secret.to_str().unwrap();
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+
+    let listen = cluster_check(&["--listen", &endpoint, "--secret-file", secret_arg]);
+    assert_eq!(listen["status"], "ok", "{listen}");
+    // Nothing listens there now: unreachable, said so, with the fix.
+    let connect = cluster_check(&["--connect", &endpoint, "--secret-file", secret_arg]);
+    assert_eq!(connect["status"], "fail", "{connect}");
+    assert!(
+        connect["fix"]
+            .as_str()
+            .unwrap()
+            .contains("himaq train --listen"),
+        "{connect}"
+    );
+    let bare = cluster_check(&["--listen", &endpoint]);
+    assert_eq!(bare["status"], "fail", "{bare}");
+    std::fs::set_permissions(&secret, std::fs::Permissions::from_mode(0o644)).unwrap();
+    let exposed = cluster_check(&["--listen", &endpoint, "--secret-file", secret_arg]);
+    assert!(
+        exposed["detail"].as_str().unwrap().contains("chmod 600"),
+        "{exposed}"
+    );
+}
