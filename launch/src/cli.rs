@@ -392,6 +392,10 @@ pub struct TrainArgs {
     /// (`tcp/0.0.0.0:7447`); needs `cluster.secret_file` (see docs/remote-actors.md).
     #[arg(long)]
     pub listen: Option<String>,
+    /// With --listen: the file of `user:password` lines peers must present
+    /// (mode 600; `cluster.secret_file`).
+    #[arg(long)]
+    pub secret_file: Option<PathBuf>,
     #[command(flatten)]
     pub config: ConfigArgs,
 }
@@ -412,6 +416,12 @@ impl TrainArgs {
         push("runtime.actors", self.actors.map(|a| a.to_string()));
         push("run.seed", self.seed.map(|s| s.to_string()));
         push("cluster.listen", self.listen.as_deref().map(toml_string));
+        push(
+            "cluster.secret_file",
+            self.secret_file
+                .as_ref()
+                .map(|p| toml_string(&p.display().to_string())),
+        );
         push("train.macro_decisions", self.steps.map(|s| s.to_string()));
         push(
             "train.pretrained",

@@ -187,6 +187,12 @@ fn changes_to_a_run(args: &TrainArgs) -> Vec<String> {
     if let Some(listen) = &args.listen {
         overrides.push(format!("cluster.listen={listen:?}"));
     }
+    if let Some(file) = &args.secret_file {
+        overrides.push(format!(
+            "cluster.secret_file={:?}",
+            file.display().to_string()
+        ));
+    }
     overrides
 }
 

@@ -130,10 +130,8 @@ impl LearnerHost {
             .arg(pretrained)
             .arg("--out")
             .arg(&run)
-            .args([
-                "--set",
-                &format!("cluster.secret_file={:?}", secret.display().to_string()),
-            ]);
+            .arg("--secret-file")
+            .arg(secret);
         for set in [
             "log.interval_s=0.5",
             "train.warmup_decisions=50",
