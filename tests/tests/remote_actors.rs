@@ -8,7 +8,7 @@
 use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -336,12 +336,34 @@ fn a_remote_actor_trains_beside_a_local_one() {
 }
 
 /// A TCP relay between the actor host and the learner host that the test can
-/// cut (every connection closed, new ones refused) and restore: a link that
-/// drops and comes back.
+/// slow down (each chunk held for a delay: a long, narrow link) and cut (every
+/// connection closed, new ones refused) and restore: a link that drops and
+/// comes back. (`tc netem` would shape a real interface, but the kernels these
+/// tests run on may lack it; TCP turns loss into delay anyway.)
 struct Relay {
     port: u16,
     open: Arc<AtomicBool>,
+    delay_ms: Arc<AtomicU64>,
     links: Arc<Mutex<Vec<std::net::TcpStream>>>,
+}
+
+/// Copies `from` into `into`, holding each chunk for the relay's delay.
+fn relay_copy(mut from: std::net::TcpStream, mut into: std::net::TcpStream, delay_ms: &AtomicU64) {
+    use std::io::{Read, Write};
+    let mut buf = vec![0; 64 << 10];
+    while let Ok(n) = from.read(&mut buf) {
+        if n == 0 {
+            break;
+        }
+        let delay = delay_ms.load(Ordering::SeqCst);
+        if delay > 0 {
+            std::thread::sleep(Duration::from_millis(delay));
+        }
+        if into.write_all(&buf[..n]).is_err() {
+            break;
+        }
+    }
+    let _ = into.shutdown(std::net::Shutdown::Both);
 }
 
 impl Relay {
@@ -349,8 +371,10 @@ impl Relay {
         let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
         let port = listener.local_addr().unwrap().port();
         let open = Arc::new(AtomicBool::new(true));
+        let delay_ms = Arc::new(AtomicU64::new(0));
         let links = Arc::new(Mutex::new(Vec::new()));
-        let (accept_open, accept_links) = (open.clone(), links.clone());
+        let (accept_open, accept_links, accept_delay) =
+            (open.clone(), links.clone(), delay_ms.clone());
         std::thread::spawn(move || {
             for incoming in listener.incoming().flatten() {
                 if !accept_open.load(Ordering::SeqCst) {
@@ -362,18 +386,26 @@ impl Relay {
                 let mut links = accept_links.lock().unwrap();
                 links.push(incoming.try_clone().unwrap());
                 links.push(outgoing.try_clone().unwrap());
-                for (mut from, mut into) in [
+                for (from, into) in [
                     (incoming.try_clone().unwrap(), outgoing.try_clone().unwrap()),
                     (outgoing, incoming),
                 ] {
-                    std::thread::spawn(move || {
-                        let _ = std::io::copy(&mut from, &mut into);
-                        let _ = into.shutdown(std::net::Shutdown::Both);
-                    });
+                    let delay = accept_delay.clone();
+                    std::thread::spawn(move || relay_copy(from, into, &delay));
                 }
             }
         });
-        Self { port, open, links }
+        Self {
+            port,
+            open,
+            delay_ms,
+            links,
+        }
+    }
+
+    fn slow_down(&self, delay: Duration) {
+        self.delay_ms
+            .store(delay.as_millis() as u64, Ordering::SeqCst);
     }
 
     fn cut(&self) {
@@ -406,6 +438,27 @@ fn the_link_drops_and_comes_back_then_the_actor_host_is_killed() {
         &remote_log,
     );
     learner.wait_for("remote transitions", &remote_log, |b, _| bridged(b) >= 200);
+
+    // A slow link (every chunk held 30 ms each way): transitions still come in
+    // order, none lost, and the remote actor acts with broadcast weights.
+    relay.slow_down(Duration::from_millis(30));
+    let before = bridged(&learner.bridge());
+    learner.wait_for("transitions over a slow link", &remote_log, |b, _| {
+        bridged(b) > before + 300
+    });
+    let remote_policy = |m: &Value| m["policy_version_per_actor"]["1"].as_u64().unwrap_or(0);
+    learner.wait_for(
+        "the remote actor on broadcast weights",
+        &remote_log,
+        |_, _| remote_policy(&learner.metrics()) > 0,
+    );
+    assert_eq!(
+        learner.bridge()["dropped_after_gap"],
+        0,
+        "{}",
+        learner.bridge()
+    );
+    relay.slow_down(Duration::ZERO);
 
     // The link drops for 4 s: the learner host reports host b silent and
     // trains on; the Zenoh client reconnects once the link is back.
