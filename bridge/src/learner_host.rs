@@ -438,7 +438,16 @@ fn inbound(
             };
             match verdict {
                 Ok(_) => {
-                    transitions.send_encoded(&bytes)?;
+                    // A learner restarting from its checkpoint takes nothing for
+                    // a while: hold on (the remote actors wait meanwhile).
+                    while let Err(err) = transitions.send_encoded(&bytes) {
+                        if stop.load(Ordering::Relaxed) {
+                            return Ok(());
+                        }
+                        tracing::warn!(
+                            "the learner takes no transitions ({err}): holding the remote ones"
+                        );
+                    }
                     BridgeStats::add(&stats.transitions, 1);
                     BridgeStats::add(&stats.transition_bytes, bytes.len() as u64);
                 }
