@@ -35,3 +35,27 @@ fn metrics_bench_compares_with_fastdtw() {
         "{stdout}"
     );
 }
+
+#[test]
+fn remote_transport_bench_measures_the_bridge_beside_shared_memory() {
+    let (output, stdout, stderr) =
+        run(binary("himaq").args(["bench", "transport", "--remote", "--seconds", "1", "--json"]));
+    assert!(output.status.success(), "{stderr}");
+    let report: serde_json::Value = serde_json::from_str(&stdout)
+        .unwrap_or_else(|err| panic!("not JSON ({err}): {stdout}\n{stderr}"));
+    for key in [
+        "local_transitions_per_s",
+        "remote_transitions_per_s",
+        "bridge_cpu_us_per_transition",
+        "env_cpu_us_per_transition",
+        "remote_weights_p99_us",
+    ] {
+        assert!(
+            report[key].as_f64().is_some_and(|v| v > 0.0),
+            "{key}: {report}"
+        );
+    }
+    // The policy broadcast is the size the aim names (about 1 MB).
+    let bytes = report["weights_bytes"].as_u64().unwrap();
+    assert!((1_000_000..2_000_000).contains(&bytes), "{report}");
+}
