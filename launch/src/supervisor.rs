@@ -134,22 +134,7 @@ async fn supervise_async(
         per_hour: cfg.runtime.learner_restarts_per_hour,
     };
     learner.spawn(resume_generation.is_some())?;
-    let mut actors = ActorPool {
-        launch: ActorLaunch {
-            cfg,
-            binary: actor_bin,
-            run_dir,
-            run_id: &run_id,
-            cores: std::thread::available_parallelism()
-                .map(|n| n.get())
-                .unwrap_or(1),
-        },
-        timeout: Duration::from_millis(cfg.runtime.heartbeat_timeout_ms),
-        // A starting actor loads MuJoCo and its networks before its first heartbeat.
-        startup_grace: Duration::from_millis(cfg.runtime.heartbeat_timeout_ms)
-            .max(Duration::from_secs(20)),
-        slots: Vec::new(),
-    };
+    let mut actors = ActorPool::new(cfg, actor_bin, run_dir, &run_id);
     actors.start(0..cfg.runtime.actors as u32, resume_generation.unwrap_or(0))?;
     // Actors on other hosts reach the run through this host's bridge.
     let mut bridge = match &cfg.cluster.listen {
@@ -420,21 +405,7 @@ pub fn supervise_actor_host(
             let shape = RunShape::for_run(cfg)?;
             let node = transport::node("actor-host")?;
             let health = transport::HeartbeatReceiver::new(&node, &joined.run_id, &shape)?;
-            let mut actors = ActorPool {
-                launch: ActorLaunch {
-                    cfg,
-                    binary: actor_bin,
-                    run_dir,
-                    run_id: &joined.run_id,
-                    cores: std::thread::available_parallelism()
-                        .map(|n| n.get())
-                        .unwrap_or(1),
-                },
-                timeout: Duration::from_millis(cfg.runtime.heartbeat_timeout_ms),
-                startup_grace: Duration::from_millis(cfg.runtime.heartbeat_timeout_ms)
-                    .max(Duration::from_secs(20)),
-                slots: Vec::new(),
-            };
+            let mut actors = ActorPool::new(cfg, actor_bin, run_dir, &joined.run_id);
             let first = joined.first_actor_id;
             actors.start(first..first + joined.actors, joined.generation)?;
             let mut tick = tokio::time::interval(TICK);
@@ -530,7 +501,31 @@ impl ActorLaunch<'_> {
     }
 }
 
-impl ActorPool<'_> {
+impl<'a> ActorPool<'a> {
+    fn new(
+        cfg: &'a TrainConfig,
+        binary: std::path::PathBuf,
+        run_dir: &'a Path,
+        run_id: &'a str,
+    ) -> Self {
+        Self {
+            launch: ActorLaunch {
+                cfg,
+                binary,
+                run_dir,
+                run_id,
+                cores: std::thread::available_parallelism()
+                    .map(|n| n.get())
+                    .unwrap_or(1),
+            },
+            timeout: Duration::from_millis(cfg.runtime.heartbeat_timeout_ms),
+            // A starting actor loads MuJoCo and its networks before its first heartbeat.
+            startup_grace: Duration::from_millis(cfg.runtime.heartbeat_timeout_ms)
+                .max(Duration::from_secs(20)),
+            slots: Vec::new(),
+        }
+    }
+
     /// One actor per id, all of `generation`.
     fn start(&mut self, ids: std::ops::Range<u32>, generation: u64) -> anyhow::Result<()> {
         for id in ids {

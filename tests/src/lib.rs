@@ -1,7 +1,8 @@
 //! Helpers for the integration tests: finding the built binaries and running them.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::{Child, Command, Output};
+use std::time::{Duration, Instant};
 
 /// The folder holding the workspace's binaries for the profile the tests were
 /// built with (`target/<profile>/`, the parent of the test's `deps/` folder).
@@ -140,4 +141,44 @@ pub fn pretrain_small_task(
         ]));
     assert!(output.status.success(), "{stderr}");
     (stdout, stderr)
+}
+
+/// A process stopped when the test ends, also on a failed assertion: SIGINT
+/// (a clean stop), then SIGKILL after 20 s, so no run outlives its test.
+pub struct StopOnDrop(pub Child);
+
+impl Drop for StopOnDrop {
+    fn drop(&mut self) {
+        if self.0.try_wait().ok().flatten().is_none() {
+            // SAFETY: our own child.
+            unsafe { libc::kill(self.0.id() as i32, libc::SIGINT) };
+            let deadline = Instant::now() + Duration::from_secs(20);
+            while self.0.try_wait().ok().flatten().is_none() && Instant::now() < deadline {
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+}
+
+/// Waits for `child` to exit; past `timeout` fails, with `context()` (say, the
+/// process's log) in the message.
+pub fn wait_exit_or(
+    child: &mut Child,
+    timeout: Duration,
+    context: impl Fn() -> String,
+) -> std::process::ExitStatus {
+    let start = Instant::now();
+    loop {
+        if let Some(status) = child.try_wait().expect("waiting on a child") {
+            return status;
+        }
+        assert!(
+            start.elapsed() < timeout,
+            "process did not exit in {timeout:?}\n{}",
+            context()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
 }

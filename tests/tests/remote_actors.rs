@@ -12,27 +12,8 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use himaq_tests::{binary, door_demos, pretrain_small};
+use himaq_tests::{binary, door_demos, pretrain_small, StopOnDrop};
 use serde_json::Value;
-
-/// A process stopped (SIGINT, then SIGKILL) when the test ends, also on a
-/// failed assertion.
-struct Guard(Child);
-
-impl Drop for Guard {
-    fn drop(&mut self) {
-        if self.0.try_wait().ok().flatten().is_none() {
-            // SAFETY: our own child.
-            unsafe { libc::kill(self.0.id() as i32, libc::SIGINT) };
-            let deadline = Instant::now() + Duration::from_secs(20);
-            while self.0.try_wait().ok().flatten().is_none() && Instant::now() < deadline {
-                std::thread::sleep(Duration::from_millis(100));
-            }
-            let _ = self.0.kill();
-            let _ = self.0.wait();
-        }
-    }
-}
 
 /// `himaq` as a process of "host" `host` (its own iceoryx2 prefix).
 fn on_host(host: &str) -> Command {
@@ -53,26 +34,15 @@ fn free_port() -> u16 {
 }
 
 fn wait_exit(child: &mut Child, timeout: Duration, log: &Path) -> std::process::ExitStatus {
-    let start = Instant::now();
-    loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            return status;
-        }
-        assert!(
-            start.elapsed() < timeout,
-            "process did not exit in {timeout:?}; its log:\n{}",
-            read(log)
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    himaq_tests::wait_exit_or(child, timeout, || format!("its log:\n{}", read(log)))
 }
 
 fn read(path: &Path) -> String {
     std::fs::read_to_string(path).unwrap_or_default()
 }
 
-fn spawn_logged(mut command: Command, log: &Path) -> Guard {
-    Guard(
+fn spawn_logged(mut command: Command, log: &Path) -> StopOnDrop {
+    StopOnDrop(
         command
             .stdout(Stdio::null())
             .stderr(std::fs::File::create(log).unwrap())
@@ -111,7 +81,7 @@ fn secret_file(path: &Path, line: &str) {
 /// A learner host (host a: the learner and one local actor) listening on
 /// `endpoint` with `secret`, and what a test needs of it.
 struct LearnerHost {
-    guard: Guard,
+    guard: StopOnDrop,
     run: PathBuf,
     log: PathBuf,
     run_id: String,

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use himaq_tests::{binary, door_demos, pretrain_small, run};
+use himaq_tests::{binary, door_demos, pretrain_small, run, StopOnDrop};
 use serde_json::Value;
 
 /// iceoryx2 service and node files, less the one global file it keeps.
@@ -28,31 +28,12 @@ fn iceoryx2_files() -> Vec<PathBuf> {
     found
 }
 
-/// A launcher that is stopped (SIGINT, then SIGKILL) when the test ends, also on
-/// a failed assertion, so no run outlives its test.
-struct Launcher(Child);
-
-impl Drop for Launcher {
-    fn drop(&mut self) {
-        if self.0.try_wait().ok().flatten().is_none() {
-            // SAFETY: our own child.
-            unsafe { libc::kill(self.0.id() as i32, libc::SIGINT) };
-            let deadline = Instant::now() + Duration::from_secs(20);
-            while self.0.try_wait().ok().flatten().is_none() && Instant::now() < deadline {
-                std::thread::sleep(Duration::from_millis(100));
-            }
-            let _ = self.0.kill();
-            let _ = self.0.wait();
-        }
-    }
-}
-
-fn train(pretrained: &Path, out: &Path, steps: u64, log: &Path) -> Launcher {
+fn train(pretrained: &Path, out: &Path, steps: u64, log: &Path) -> StopOnDrop {
     train_with(pretrained, out, steps, log, &[])
 }
 
 /// [`train`] with more `--set KEY=VALUE`s.
-fn train_with(pretrained: &Path, out: &Path, steps: u64, log: &Path, sets: &[&str]) -> Launcher {
+fn train_with(pretrained: &Path, out: &Path, steps: u64, log: &Path, sets: &[&str]) -> StopOnDrop {
     let mut command = binary("himaq");
     command
         .args([
@@ -83,7 +64,7 @@ fn train_with(pretrained: &Path, out: &Path, steps: u64, log: &Path, sets: &[&st
         .stderr(std::fs::File::create(log).unwrap())
         .spawn()
         .unwrap();
-    Launcher(child)
+    StopOnDrop(child)
 }
 
 fn last_metrics(run: &Path) -> Option<Value> {
@@ -112,17 +93,7 @@ fn wait_until(what: &str, timeout: Duration, log: &Path, mut done: impl FnMut() 
 }
 
 fn wait_exit(child: &mut Child, timeout: Duration) -> std::process::ExitStatus {
-    let start = Instant::now();
-    loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            return status;
-        }
-        assert!(
-            start.elapsed() < timeout,
-            "process did not exit in {timeout:?}"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    himaq_tests::wait_exit_or(child, timeout, String::new)
 }
 
 fn pids_of(pattern: &str) -> Vec<i32> {
