@@ -342,15 +342,16 @@ fn note_heartbeats(
     session
         .declare_subscriber(&shared.keys.health.clone())
         .callback(move |sample| {
-            let beat: Option<Heartbeat> = serde_json::from_slice(&sample.payload().to_bytes()).ok();
-            let host = beat.and_then(|b| {
-                shared
-                    .slots
-                    .lock()
-                    .unwrap()
-                    .host_of(b.actor_id)
-                    .map(str::to_string)
-            });
+            let Ok(beat) = serde_json::from_slice::<Heartbeat>(&sample.payload().to_bytes()) else {
+                BridgeStats::add(&shared.stats.dropped_malformed, 1);
+                return;
+            };
+            let host = shared
+                .slots
+                .lock()
+                .unwrap()
+                .host_of(beat.actor_id)
+                .map(str::to_string);
             match host {
                 Some(host) => {
                     BridgeStats::add(&shared.stats.heartbeats, 1);

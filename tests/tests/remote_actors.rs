@@ -197,13 +197,6 @@ impl LearnerHost {
             assert!(sent > 0, "actor {actor} was not learnt from: {metrics}");
         }
         let bridge = self.bridge();
-        for dropped in [
-            "dropped_malformed",
-            "dropped_unknown_actor",
-            "dropped_wrong_run",
-        ] {
-            assert_eq!(bridge[dropped], 0, "{dropped}: {bridge}");
-        }
         assert_eq!(bridge["hosts"][0]["host"], "hostb", "{bridge}");
         assert_eq!(bridge["hosts"][0]["first_actor_id"], 1, "{bridge}");
     }
@@ -277,6 +270,25 @@ fn a_remote_actor_trains_beside_a_local_one() {
         eprintln!("{what}: refused as expected");
     }
 
+    for dropped in [
+        "dropped_malformed",
+        "dropped_unknown_actor",
+        "dropped_wrong_run",
+    ] {
+        assert_eq!(
+            learner.bridge()[dropped],
+            0,
+            "{dropped}: {}",
+            learner.bridge()
+        );
+    }
+    send_what_no_actor_host_would(&endpoint, &secret, &learner.run_id, &pretrained);
+    learner.wait_for("the bad messages counted", &remote_log, |b, _| {
+        b["dropped_malformed"].as_u64() >= Some(3)
+            && b["dropped_unknown_actor"].as_u64() >= Some(1)
+            && b["dropped_wrong_run"].as_u64() >= Some(1)
+    });
+
     // Ctrl-C on the learner host ends the run; host b hears of it, stops its
     // actor and exits cleanly.
     learner.stop();
@@ -303,6 +315,55 @@ fn a_remote_actor_trains_beside_a_local_one() {
             && !read(&remote_log).contains("correct-horse-battery"),
         "the password reached a log"
     );
+}
+
+/// An authenticated peer that sends the learner host junk, a transition that
+/// fails its checksum, one from an actor id no host holds, one under another
+/// run's key, and a junk heartbeat: each dropped and counted, none trained on
+/// (the learner's own counters stay at zero corrupt).
+fn send_what_no_actor_host_would(endpoint: &str, secret: &Path, run_id: &str, pretrained: &Path) {
+    use himaq_common::messages::{EpisodeId, Transition, TransitionFlags};
+    use zenoh::Wait;
+    let horizon = himaq_common::codebook::CodebookMeta::read(&pretrained.join("checkpoints"))
+        .unwrap()
+        .shape()
+        .horizon;
+    let transition = |actor: u32| {
+        let t = Transition {
+            actor_id: actor,
+            episode_id: EpisodeId::new(actor, 0, 0).0,
+            step: 0,
+            code: 0,
+            policy_version: 0,
+            reward: 0.0,
+            flags: TransitionFlags::default(),
+            executed: horizon as u32,
+            horizon: horizon as u32,
+            state: vec![0.0; 39],
+            next_state: vec![0.0; 39],
+            actions: vec![0.0; horizon * 28],
+        };
+        let mut bytes = vec![0; Transition::wire_len(39, horizon, 28)];
+        t.encode_into(&mut bytes);
+        bytes
+    };
+    let credentials = himaq_bridge::secret::read_one(secret).unwrap();
+    let session =
+        himaq_bridge::link::connect(endpoint, Some(&credentials), Duration::from_secs(10)).unwrap();
+    let keys = himaq_bridge::keys::Keys::new(run_id).unwrap();
+    let mut corrupt = transition(1);
+    corrupt[60] ^= 0x10;
+    for (key, bytes) in [
+        (keys.transitions.clone(), b"not a transition".to_vec()),
+        (keys.transitions.clone(), corrupt),
+        (keys.transitions.clone(), transition(99)),
+        ("himaq/otherrun/transitions".to_string(), transition(1)),
+        (keys.health.clone(), b"{not json".to_vec()),
+    ] {
+        session.put(&key, bytes).wait().unwrap();
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    session.close().wait().unwrap();
 }
 
 /// A TCP relay between the actor host and the learner host that the test can
