@@ -46,6 +46,8 @@ pub struct ActorHost {
     pub host: String,
     pub actors: u32,
     pub credentials: Option<Credentials>,
+    /// For a `tls/` endpoint.
+    pub tls: crate::link::TlsFiles,
     /// The local run folder the actors read.
     pub out: PathBuf,
     pub connect_timeout: Duration,
@@ -74,6 +76,7 @@ impl ActorHost {
         let session = crate::link::connect(
             &self.endpoint,
             self.credentials.as_ref(),
+            &self.tls,
             self.connect_timeout,
         )?;
         let reply = self.join(&session, &keys)?;

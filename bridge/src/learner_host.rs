@@ -149,7 +149,13 @@ impl LearnerHost {
             BridgeError::Config("the run's config.toml sets no cluster.listen".into())
         })?;
         let shape = RunShape::for_run(&self.cfg).map_err(|e| BridgeError::Config(e.to_string()))?;
-        let session = crate::link::listen(listen, self.cfg.cluster.secret_file.as_deref())?;
+        let cluster = &self.cfg.cluster;
+        let tls = crate::link::TlsFiles {
+            ca: cluster.tls_ca.clone(),
+            certificate: cluster.tls_certificate.clone(),
+            private_key: cluster.tls_private_key.clone(),
+        };
+        let session = crate::link::listen(listen, cluster.secret_file.as_deref(), &tls)?;
         let shared = Arc::new(Shared {
             keys: Keys::new(&self.run_id)?,
             slots: Mutex::new(Slots::new(

@@ -47,6 +47,14 @@ enum Role {
         /// The `user:password` file (owner-readable only).
         #[arg(long)]
         secret_file: Option<PathBuf>,
+        /// For a tls/ endpoint: the CA that signed the learner host's certificate.
+        #[arg(long)]
+        tls_ca: Option<PathBuf>,
+        /// For mutual TLS: this host's certificate and private key.
+        #[arg(long)]
+        tls_certificate: Option<PathBuf>,
+        #[arg(long)]
+        tls_private_key: Option<PathBuf>,
         /// The local run folder for this host's actors.
         #[arg(long)]
         out: PathBuf,
@@ -81,6 +89,9 @@ fn main() -> anyhow::Result<ExitCode> {
             actors,
             host,
             secret_file,
+            tls_ca,
+            tls_certificate,
+            tls_private_key,
             out,
             connect_timeout_s,
             learner_timeout_s,
@@ -96,6 +107,11 @@ fn main() -> anyhow::Result<ExitCode> {
                 host,
                 actors,
                 credentials,
+                tls: himaq_bridge::link::TlsFiles {
+                    ca: tls_ca,
+                    certificate: tls_certificate,
+                    private_key: tls_private_key,
+                },
                 out,
                 connect_timeout: Duration::from_secs(connect_timeout_s),
                 learner_timeout: Duration::from_secs(learner_timeout_s),

@@ -12,7 +12,7 @@ pub enum SecretError {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("credentials file {path} is readable by others (mode {mode:o}): `chmod 600 {path}`")]
+    #[error("secret file {path} is readable by others (mode {mode:o}): `chmod 600 {path}`")]
     Exposed { path: PathBuf, mode: u32 },
     #[error("credentials file {path}, line {line}: expected `user:password`, both non-empty")]
     Malformed { path: PathBuf, line: usize },
@@ -37,18 +37,11 @@ impl std::fmt::Debug for Credentials {
 /// that only its owner can read it. The listening side hands the same file to
 /// Zenoh, which reads it the same way (so no comments).
 pub fn read(path: &Path) -> Result<Vec<Credentials>, SecretError> {
-    let io = |source| SecretError::Io {
+    check_private(path)?;
+    let text = std::fs::read_to_string(path).map_err(|source| SecretError::Io {
         path: path.to_path_buf(),
         source,
-    };
-    let mode = std::fs::metadata(path).map_err(io)?.permissions().mode() & 0o777;
-    if mode & 0o077 != 0 {
-        return Err(SecretError::Exposed {
-            path: path.to_path_buf(),
-            mode,
-        });
-    }
-    let text = std::fs::read_to_string(path).map_err(io)?;
+    })?;
     let mut entries = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let line = line.trim();
@@ -77,6 +70,26 @@ pub fn read(path: &Path) -> Result<Vec<Credentials>, SecretError> {
         });
     }
     Ok(entries)
+}
+
+/// Refuses a secret (a credentials file, a TLS private key) that anyone but
+/// its owner may read.
+pub fn check_private(path: &Path) -> Result<(), SecretError> {
+    let mode = std::fs::metadata(path)
+        .map_err(|source| SecretError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?
+        .permissions()
+        .mode()
+        & 0o777;
+    if mode & 0o077 != 0 {
+        return Err(SecretError::Exposed {
+            path: path.to_path_buf(),
+            mode,
+        });
+    }
+    Ok(())
 }
 
 /// The credentials an actor host presents: the file's first line.

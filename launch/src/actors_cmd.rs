@@ -6,6 +6,8 @@ use std::ffi::OsString;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use anyhow::Context;
+
 use crate::cli::ActorsArgs;
 
 pub fn run(args: &ActorsArgs) -> anyhow::Result<ExitCode> {
@@ -45,9 +47,20 @@ pub fn run(args: &ActorsArgs) -> anyhow::Result<ExitCode> {
         "--learner-timeout-s".into(),
         args.learner_timeout_s.to_string().into(),
     ];
-    if let Some(file) = &args.secret_file {
-        bridge_args.push("--secret-file".into());
-        bridge_args.push(file.canonicalize()?.into());
+    let tls = &args.tls;
+    for (flag, file) in [
+        ("--secret-file", &args.secret_file),
+        ("--tls-ca", &tls.tls_ca),
+        ("--tls-certificate", &tls.tls_certificate),
+        ("--tls-private-key", &tls.tls_private_key),
+    ] {
+        if let Some(file) = file {
+            let file = file
+                .canonicalize()
+                .with_context(|| format!("{flag} {}", file.display()))?;
+            bridge_args.push(flag.into());
+            bridge_args.push(file.into());
+        }
     }
     tracing::info!(
         "joining run {} on {} as host `{host}` with {actors} actors (folder {})",

@@ -183,6 +183,8 @@ pub struct ActorsArgs {
     /// A file with one `user:password` line the learner host accepts (mode 600).
     #[arg(long)]
     pub secret_file: Option<PathBuf>,
+    #[command(flatten)]
+    pub tls: TlsArgs,
     /// The name this host joins under; joining again under it gets its actor
     /// ids back (default: the hostname).
     #[arg(long)]
@@ -751,6 +753,33 @@ pub struct DoctorArgs {
     /// The credentials file for --listen or --connect (checked too).
     #[arg(long)]
     pub secret_file: Option<PathBuf>,
+    #[command(flatten)]
+    pub tls: TlsArgs,
+}
+
+/// TLS files (PEM) for a `tls/` endpoint.
+#[derive(Debug, Clone, Args)]
+pub struct TlsArgs {
+    /// The CA: on an actor host, the one that signed the learner host's
+    /// certificate; on a learner host, the one that signs the actor hosts'.
+    #[arg(long)]
+    pub tls_ca: Option<PathBuf>,
+    /// This host's certificate (mutual TLS on an actor host).
+    #[arg(long)]
+    pub tls_certificate: Option<PathBuf>,
+    /// Its private key (mode 600).
+    #[arg(long)]
+    pub tls_private_key: Option<PathBuf>,
+}
+
+impl TlsArgs {
+    pub fn files(&self) -> himaq_bridge::link::TlsFiles {
+        himaq_bridge::link::TlsFiles {
+            ca: self.tls_ca.clone(),
+            certificate: self.tls_certificate.clone(),
+            private_key: self.tls_private_key.clone(),
+        }
+    }
 }
 
 #[derive(Debug, Subcommand)]

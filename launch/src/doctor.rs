@@ -408,17 +408,17 @@ fn check_cluster(args: &DoctorArgs) -> Check {
     };
     let users = credentials.as_ref().map_or(0, Vec::len);
     if let Some(endpoint) = &args.listen {
-        if credentials.is_none() {
-            return Check::problem(NAME, Status::Fail, "a listening learner needs --secret-file", "give the file of user:password lines its peers present (or set cluster.allow_unauthenticated on a trusted network)");
+        if credentials.is_none() && args.tls.tls_ca.is_none() {
+            return Check::problem(NAME, Status::Fail, "a listening learner needs --secret-file (or --tls-ca for mutual TLS)", "give the file of user:password lines its peers present (or set cluster.allow_unauthenticated on a trusted network)");
         }
-        return match himaq_bridge::link::probe_listen(endpoint, args.secret_file.as_deref()) {
+        return match himaq_bridge::link::probe_listen(endpoint, args.secret_file.as_deref(), &args.tls.files()) {
             Ok(()) => Check::ok(NAME, format!("can listen on {endpoint}; {users} user(s) may join")),
             Err(err) => Check::problem(NAME, Status::Fail, err.to_string(), "free the port or pick another, and open it (TCP) in the firewall for the actor hosts"),
         };
     }
     if let Some(endpoint) = &args.connect {
         let presented = credentials.as_ref().and_then(|c| c.first());
-        return match himaq_bridge::link::probe_connect(endpoint, presented, Duration::from_secs(5)) {
+        return match himaq_bridge::link::probe_connect(endpoint, presented, &args.tls.files(), Duration::from_secs(5)) {
             Ok(()) => Check::ok(NAME, format!("reached {endpoint} and was accepted")),
             Err(err) => Check::problem(NAME, Status::Fail, err.to_string(), "start `himaq train --listen` there, open its port, and use a user:password line of its cluster.secret_file"),
         };

@@ -89,6 +89,17 @@ struct LearnerHost {
 
 impl LearnerHost {
     fn start(tmp: &Path, pretrained: &Path, endpoint: &str, secret: &Path) -> Self {
+        Self::start_with(tmp, pretrained, endpoint, secret, &[])
+    }
+
+    /// [`Self::start`] with more `--set KEY=VALUE`s.
+    fn start_with(
+        tmp: &Path,
+        pretrained: &Path,
+        endpoint: &str,
+        secret: &Path,
+        sets: &[String],
+    ) -> Self {
         let run = tmp.join("run");
         let log = tmp.join("learner.log");
         let mut command = on_host("a");
@@ -111,6 +122,9 @@ impl LearnerHost {
             "train.eval_every_decisions=100000",
             "cluster.host_timeout_ms=2000",
         ] {
+            command.args(["--set", set]);
+        }
+        for set in sets {
             command.args(["--set", set]);
         }
         let guard = spawn_logged(command, &log);
@@ -348,8 +362,13 @@ fn send_what_no_actor_host_would(endpoint: &str, secret: &Path, run_id: &str, pr
         bytes
     };
     let credentials = himaq_bridge::secret::read_one(secret).unwrap();
-    let session =
-        himaq_bridge::link::connect(endpoint, Some(&credentials), Duration::from_secs(10)).unwrap();
+    let session = himaq_bridge::link::connect(
+        endpoint,
+        Some(&credentials),
+        &Default::default(),
+        Duration::from_secs(10),
+    )
+    .unwrap();
     let keys = himaq_bridge::keys::Keys::new(run_id).unwrap();
     let mut corrupt = transition(1);
     corrupt[60] ^= 0x10;
@@ -530,4 +549,160 @@ fn the_link_drops_and_comes_back_then_the_actor_host_is_killed() {
         "after the cut: lost in flight {}, dropped after a gap {}",
         bridge["lost_in_flight"], bridge["dropped_after_gap"]
     );
+}
+
+/// PEM files for mutual TLS on loopback: a CA, the learner host's certificate
+/// (naming 127.0.0.1) and an actor host's, made by openssl.
+struct Pki {
+    ca: PathBuf,
+    server: (PathBuf, PathBuf),
+    client: (PathBuf, PathBuf),
+}
+
+fn make_pki(dir: &Path) -> Pki {
+    let openssl = |args: &[&str]| {
+        let out = Command::new("openssl")
+            .args(args)
+            .current_dir(dir)
+            .output()
+            .expect("openssl (Debian's openssl package) runs");
+        assert!(
+            out.status.success(),
+            "openssl {args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    openssl(&[
+        "req",
+        "-x509",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-keyout",
+        "ca.key",
+        "-out",
+        "ca.pem",
+        "-days",
+        "2",
+        "-subj",
+        "/CN=himaq test CA",
+    ]);
+    for (name, cn, ext) in [
+        (
+            "server",
+            "127.0.0.1",
+            "subjectAltName=IP:127.0.0.1\nextendedKeyUsage=serverAuth\n",
+        ),
+        ("client", "hostb", "extendedKeyUsage=clientAuth\n"),
+    ] {
+        std::fs::write(dir.join(format!("{name}.ext")), ext).unwrap();
+        openssl(&[
+            "req",
+            "-newkey",
+            "rsa:2048",
+            "-nodes",
+            "-keyout",
+            &format!("{name}.key"),
+            "-out",
+            &format!("{name}.csr"),
+            "-subj",
+            &format!("/CN={cn}"),
+        ]);
+        openssl(&[
+            "x509",
+            "-req",
+            "-in",
+            &format!("{name}.csr"),
+            "-CA",
+            "ca.pem",
+            "-CAkey",
+            "ca.key",
+            "-CAcreateserial",
+            "-out",
+            &format!("{name}.pem"),
+            "-days",
+            "2",
+            "-extfile",
+            &format!("{name}.ext"),
+        ]);
+        std::fs::set_permissions(
+            dir.join(format!("{name}.key")),
+            std::fs::Permissions::from_mode(0o600),
+        )
+        .unwrap();
+    }
+    Pki {
+        ca: dir.join("ca.pem"),
+        server: (dir.join("server.pem"), dir.join("server.key")),
+        client: (dir.join("client.pem"), dir.join("client.key")),
+    }
+}
+
+#[test]
+fn a_remote_actor_over_mutual_tls() {
+    let _one = ONE_RUN.lock().unwrap_or_else(|e| e.into_inner());
+    let (tmp, pretrained, secret, endpoint) = setup();
+    let pki = make_pki(tmp.path());
+    let endpoint = endpoint.replace("tcp/", "tls/");
+    let path = |p: &Path| format!("{:?}", p.display().to_string());
+    let mut learner = LearnerHost::start_with(
+        tmp.path(),
+        &pretrained,
+        &endpoint,
+        &secret,
+        &[
+            format!("cluster.tls_certificate={}", path(&pki.server.0)),
+            format!("cluster.tls_private_key={}", path(&pki.server.1)),
+            format!("cluster.tls_ca={}", path(&pki.ca)),
+        ],
+    );
+    let with_tls = |command: &mut Command, client_certificate: bool| {
+        command.arg("--tls-ca").arg(&pki.ca);
+        if client_certificate {
+            command
+                .arg("--tls-certificate")
+                .arg(&pki.client.0)
+                .arg("--tls-private-key")
+                .arg(&pki.client.1);
+        }
+    };
+
+    // Without a client certificate the CA signed: refused.
+    let log = tmp.path().join("refused.log");
+    let mut command = actor_host(
+        &endpoint,
+        &learner.run_id,
+        Some(&secret),
+        &tmp.path().join("refused"),
+    );
+    with_tls(&mut command, false);
+    let mut refused = spawn_logged(command, &log);
+    let status = wait_exit(&mut refused.0, Duration::from_secs(60), &log);
+    assert!(
+        !status.success() && read(&log).contains("Unable to connect"),
+        "joined without a client certificate\n{}",
+        read(&log)
+    );
+
+    // With it: the remote actor trains beside the local one.
+    let remote_log = tmp.path().join("remote.log");
+    let mut command = actor_host(
+        &endpoint,
+        &learner.run_id,
+        Some(&secret),
+        &tmp.path().join("remote"),
+    );
+    with_tls(&mut command, true);
+    let mut actors = spawn_logged(command, &remote_log);
+    learner.wait_for("remote transitions over TLS", &remote_log, |b, _| {
+        bridged(b) >= 200
+    });
+    learner.stop();
+    let status = wait_exit(&mut actors.0, Duration::from_secs(60), &remote_log);
+    assert!(
+        status.success(),
+        "actor host failed:\n{}",
+        read(&remote_log)
+    );
+    learner.check_clean_stream();
 }

@@ -510,8 +510,9 @@ impl RuntimeSection {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ClusterSection {
-    /// The Zenoh endpoint the learner host listens on for actor hosts
-    /// (`tcp/0.0.0.0:7447`); none: this host only.
+    /// The Zenoh endpoint the learner host listens on for actor hosts:
+    /// `tcp/0.0.0.0:7447`, or `tls/0.0.0.0:7447` (encrypted, with the `tls_*`
+    /// files); none: this host only.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub listen: Option<String>,
     /// Actor slots offered to other hosts, over all of them. Their ids follow
@@ -527,6 +528,17 @@ pub struct ClusterSection {
     pub allow_unauthenticated: bool,
     /// A remote actor host silent this long is reported gone; the run trains on.
     pub host_timeout_ms: u64,
+    /// With a `tls/` endpoint: this host's certificate (PEM), naming the
+    /// address the actor hosts connect to.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tls_certificate: Option<PathBuf>,
+    /// Its private key (PEM, readable by its owner only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tls_private_key: Option<PathBuf>,
+    /// A CA (PEM): given, TLS is mutual, and only actor hosts presenting a
+    /// certificate it signed are accepted.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tls_ca: Option<PathBuf>,
 }
 
 impl Default for ClusterSection {
@@ -537,6 +549,9 @@ impl Default for ClusterSection {
             secret_file: None,
             allow_unauthenticated: false,
             host_timeout_ms: 10_000,
+            tls_certificate: None,
+            tls_private_key: None,
+            tls_ca: None,
         }
     }
 }
@@ -553,16 +568,32 @@ impl ClusterSection {
         let Some(listen) = &self.listen else {
             return Ok(());
         };
-        if !listen.starts_with("tcp/") {
+        let tls = listen.starts_with("tls/");
+        if !tls && !listen.starts_with("tcp/") {
             return Err(ConfigError::Invalid {
                 key: "cluster.listen".into(),
-                message: format!("`{listen}` is not a Zenoh TCP endpoint such as tcp/0.0.0.0:7447"),
+                message: format!("`{listen}` is not a Zenoh endpoint such as tcp/0.0.0.0:7447 or tls/0.0.0.0:7447"),
             });
         }
-        if self.secret_file.is_none() && !self.allow_unauthenticated {
+        let has_tls_files = self.tls_certificate.is_some()
+            || self.tls_private_key.is_some()
+            || self.tls_ca.is_some();
+        if tls && (self.tls_certificate.is_none() || self.tls_private_key.is_none()) {
+            return Err(ConfigError::Invalid {
+                key: "cluster.tls_certificate".into(),
+                message: format!("listening on `{listen}` needs cluster.tls_certificate and cluster.tls_private_key"),
+            });
+        }
+        if !tls && has_tls_files {
+            return Err(ConfigError::Invalid {
+                key: "cluster.listen".into(),
+                message: format!("cluster.tls_* files are set but `{listen}` is not encrypted: use tls/ in its place"),
+            });
+        }
+        if self.secret_file.is_none() && self.tls_ca.is_none() && !self.allow_unauthenticated {
             return Err(ConfigError::Invalid {
                 key: "cluster.secret_file".into(),
-                message: "a listening learner needs credentials for its peers (a file of user:password lines), or cluster.allow_unauthenticated = true on a trusted network".into(),
+                message: "a listening learner needs credentials for its peers (a file of user:password lines, or a CA for mutual TLS), or cluster.allow_unauthenticated = true on a trusted network".into(),
             });
         }
         Ok(())

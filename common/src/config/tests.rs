@@ -405,3 +405,41 @@ fn the_primitive_sections_keep_their_own_defaults_under_overrides() {
         "{err}"
     );
 }
+
+#[test]
+fn a_listening_run_needs_credentials_and_matching_tls_files() {
+    let err = |sets: &[&str]| {
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        resolve::<TrainConfig>(None, &sets).unwrap_err().to_string()
+    };
+    assert!(err(&["cluster.listen=\"tcp/0.0.0.0:7447\""]).contains("cluster.secret_file"));
+    assert!(err(&[
+        "cluster.listen=\"udp/0.0.0.0:7447\"",
+        "cluster.allow_unauthenticated=true"
+    ])
+    .contains("cluster.listen"));
+    assert!(err(&[
+        "cluster.listen=\"tls/0.0.0.0:7447\"",
+        "cluster.secret_file=\"s\""
+    ])
+    .contains("cluster.tls_certificate"));
+    assert!(err(&[
+        "cluster.listen=\"tcp/0.0.0.0:7447\"",
+        "cluster.secret_file=\"s\"",
+        "cluster.tls_ca=\"ca.pem\""
+    ])
+    .contains("use tls/"));
+    let ok = |sets: &[&str]| {
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        resolve::<TrainConfig>(None, &sets).unwrap()
+    };
+    let tls = ok(&[
+        "cluster.listen=\"tls/0.0.0.0:7447\"",
+        "cluster.tls_certificate=\"c.pem\"",
+        "cluster.tls_private_key=\"c.key\"",
+        "cluster.tls_ca=\"ca.pem\"",
+    ]);
+    assert_eq!(tls.cluster.remote_actors, 8);
+    // A run without [cluster] (every run before it existed) reads as one host.
+    assert_eq!(TrainConfig::default().cluster.listen, None);
+}
