@@ -37,9 +37,10 @@ MUJOCO_VERSION=4.0.1
 GYMNASIUM_ROBOTICS_VERSION=1.4.2
 # libegl1, libegl-mesa0, libgl1-mesa-dri and ffmpeg: offscreen rendering
 # (`himaq render`: EGL, Mesa's software renderer, the video encoder);
-# chromium and chromium-driver: the study app's browser tests.
+# chromium and chromium-driver: the study app's browser tests. openssl: the
+# remote-actor tests make their TLS certificates with it.
 APT_PACKAGES=(g++ pkg-config libhdf5-dev python3-venv libegl1 libegl-mesa0 libgl1-mesa-dri ffmpeg
-  chromium chromium-driver)
+  chromium chromium-driver openssl)
 
 repo=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cache=${HIMAQ_CACHE:-$HOME/.cache/himaq}
