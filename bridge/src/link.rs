@@ -43,8 +43,19 @@ fn base_config(mode: &str) -> Result<Config, BridgeError> {
     set("scouting/multicast/enabled", "false")?;
     set("scouting/gossip/enabled", "false")?;
     set("adminspace/enabled", "false")?;
+    // A blocked put is backpressure here (a learner checkpointing, catching
+    // up on updates), not a fault: Zenoh's default closes the link after 5 s
+    // of it. A dead peer is still found by the session's lease (keep-alives on
+    // their own queue).
+    set(
+        "transport/link/tx/queue/congestion_control/block/wait_before_close",
+        &BLOCK_BEFORE_CLOSE.as_micros().to_string(),
+    )?;
     Ok(config)
 }
+
+/// How long a put may wait for room before Zenoh gives the link up.
+const BLOCK_BEFORE_CLOSE: Duration = Duration::from_secs(3600);
 
 fn set_path(config: &mut Config, key: &str, path: &Path) -> Result<(), BridgeError> {
     if !path.is_file() {

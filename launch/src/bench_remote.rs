@@ -218,8 +218,9 @@ fn throughput(
             Ok(())
         })
     };
+    let stop_producer = Arc::new(AtomicBool::new(false));
     let producer = {
-        let (from, run_id, stop) = (from.to_string(), run_id.to_string(), stop.clone());
+        let (from, run_id, stop) = (from.to_string(), run_id.to_string(), stop_producer.clone());
         std::thread::spawn(move || -> anyhow::Result<()> {
             let node = transport::node_with_prefix("bench-producer", Some(&from))?;
             let sender = transport::TransitionSender::new(&node, &run_id, &shape, stop.clone())?;
@@ -245,8 +246,20 @@ fn throughput(
         cpu.map(|f| f()).transpose()?,
         t0.elapsed().as_secs_f64(),
     );
-    stop.store(true, Ordering::Relaxed);
+    // The producer first; the consumer then drains what is still in flight,
+    // so that no bridge is left holding transitions nobody takes.
+    stop_producer.store(true, Ordering::Relaxed);
     producer.join().expect("producer")?;
+    let mut last = received.load(Ordering::Relaxed);
+    loop {
+        std::thread::sleep(Duration::from_millis(300));
+        let now = received.load(Ordering::Relaxed);
+        if now == last {
+            break;
+        }
+        last = now;
+    }
+    stop.store(true, Ordering::Relaxed);
     consumer.join().expect("consumer")?;
     let moved = (count1 - count0) as f64;
     anyhow::ensure!(moved > 0.0, "no transition arrived from {from} on {to}");

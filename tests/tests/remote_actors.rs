@@ -216,6 +216,17 @@ impl LearnerHost {
     }
 }
 
+fn pids_of(pattern: &str) -> Vec<i32> {
+    let out = Command::new("pgrep")
+        .args(["-f", pattern])
+        .output()
+        .unwrap();
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| l.trim().parse().ok())
+        .collect()
+}
+
 fn bridged(bridge: &Value) -> u64 {
     bridge["transitions"].as_u64().unwrap_or(0)
 }
@@ -488,6 +499,32 @@ fn the_link_drops_and_comes_back_then_the_actor_host_is_killed() {
         &remote_log,
     );
     learner.wait_for("remote transitions", &remote_log, |b, _| bridged(b) >= 200);
+
+    // The learner takes nothing for 8 s (SIGSTOP: as a long checkpoint would):
+    // backpressure reaches host b across the link, which holds (Zenoh's
+    // default would close a link blocked for 5 s), and nothing is lost.
+    let learner_pid = pids_of(&format!(
+        "himaq-learner --run-dir {}",
+        learner.run.display()
+    ));
+    assert_eq!(learner_pid.len(), 1, "{learner_pid:?}");
+    let before = bridged(&learner.bridge());
+    // SAFETY: a pid of our own child's child.
+    unsafe { libc::kill(learner_pid[0], libc::SIGSTOP) };
+    std::thread::sleep(Duration::from_secs(8));
+    // SAFETY: as above.
+    unsafe { libc::kill(learner_pid[0], libc::SIGCONT) };
+    learner.wait_for("transitions after the pause", &remote_log, |b, _| {
+        bridged(b) > before + 300
+    });
+    let bridge = learner.bridge();
+    assert_eq!(bridge["dropped_after_gap"], 0, "{bridge}");
+    assert_eq!(bridge["lost_in_flight"], 0, "{bridge}");
+    assert!(
+        !read(&remote_log).contains("lost the learner host"),
+        "{}",
+        read(&remote_log)
+    );
 
     // A slow link (every chunk held 30 ms each way): transitions still come in
     // order, none lost, and the remote actor acts with broadcast weights.
