@@ -182,3 +182,15 @@ pub fn wait_exit_or(
         std::thread::sleep(Duration::from_millis(100));
     }
 }
+
+/// The pids of processes whose command line matches `pattern` (`pgrep -f`).
+pub fn pids_of(pattern: &str) -> Vec<i32> {
+    let out = Command::new("pgrep")
+        .args(["-f", pattern])
+        .output()
+        .expect("pgrep runs");
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| l.trim().parse().ok())
+        .collect()
+}

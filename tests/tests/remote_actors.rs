@@ -12,7 +12,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use himaq_tests::{binary, door_demos, pretrain_small, StopOnDrop};
+use himaq_tests::{binary, door_demos, pids_of, pretrain_small, StopOnDrop};
 use serde_json::Value;
 
 /// `himaq` as a process of "host" `host` (its own iceoryx2 prefix).
@@ -214,17 +214,6 @@ impl LearnerHost {
         assert_eq!(bridge["hosts"][0]["host"], "hostb", "{bridge}");
         assert_eq!(bridge["hosts"][0]["first_actor_id"], 1, "{bridge}");
     }
-}
-
-fn pids_of(pattern: &str) -> Vec<i32> {
-    let out = Command::new("pgrep")
-        .args(["-f", pattern])
-        .output()
-        .unwrap();
-    String::from_utf8_lossy(&out.stdout)
-        .lines()
-        .filter_map(|l| l.trim().parse().ok())
-        .collect()
 }
 
 fn bridged(bridge: &Value) -> u64 {
@@ -570,9 +559,11 @@ fn the_link_drops_and_comes_back_then_the_actor_host_is_killed() {
     // SAFETY: our own child.
     unsafe { libc::kill(actors.0.id() as i32, libc::SIGKILL) };
     let _ = actors.0.wait();
-    let silent_before = read(&learner.log).matches("actor host silent").count();
-    learner.wait_for("host b silent again", &remote_log, |_, log| {
-        log.matches("actor host silent").count() > silent_before
+    // Reported silent: in bridge.json at once, in the log unless a congested
+    // link had already dropped enough heartbeats to report it so (heartbeats
+    // may be dropped; transitions never are).
+    learner.wait_for("host b silent again", &remote_log, |b, log| {
+        b["hosts"][0]["alive"] == false && log.contains("actor host silent")
     });
     let local = |m: &Value| m["transitions_per_actor"]["0"].as_u64().unwrap_or(0);
     let local_before = local(&learner.metrics());

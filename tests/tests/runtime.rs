@@ -5,10 +5,10 @@
 
 use std::io::Read;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
-use himaq_tests::{binary, door_demos, pretrain_small, run, StopOnDrop};
+use himaq_tests::{binary, door_demos, pids_of, pretrain_small, run, StopOnDrop};
 use serde_json::Value;
 
 /// iceoryx2 service and node files, less the one global file it keeps.
@@ -94,17 +94,6 @@ fn wait_until(what: &str, timeout: Duration, log: &Path, mut done: impl FnMut() 
 
 fn wait_exit(child: &mut Child, timeout: Duration) -> std::process::ExitStatus {
     himaq_tests::wait_exit_or(child, timeout, String::new)
-}
-
-fn pids_of(pattern: &str) -> Vec<i32> {
-    let out = Command::new("pgrep")
-        .args(["-f", pattern])
-        .output()
-        .unwrap();
-    String::from_utf8_lossy(&out.stdout)
-        .lines()
-        .filter_map(|l| l.trim().parse().ok())
-        .collect()
 }
 
 /// `kill -9` of actor 0 of `run`, then waits for the launcher to start its
