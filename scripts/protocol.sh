@@ -2,7 +2,8 @@
 # The paper's protocol on one task, as a resumable batch: for every seed, the
 # codebooks (pretrained once per seed and level count, shared by the agents that
 # use them), then each agent's run to the budget, its evaluation (latest and best
-# policy, 100 episodes each) and `himaq report` over every run evaluated so far.
+# policy and the codebook's random codes, 100 episodes each) and `himaq report`
+# over every run evaluated so far.
 #
 # Run it again after a stop (Ctrl-C, a reboot, a session's end) and it goes on
 # where it was: finished pretraining runs are reused, stopped training runs are
@@ -57,7 +58,7 @@ while [ $# -gt 0 ]; do
     --pretrain-set) pretrain_flags+=(--set "$2"); shift 2 ;;
     --dry-run) dry_run=1; shift ;;
     --) shift; train_flags=("$@"); break ;;
-    -h|--help) sed -n '2,32p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,33p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "protocol.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -181,8 +182,9 @@ train_to_budget() { # agent seed
   fi
   # Evaluate when the checkpoint is newer than the last complete evaluation (the
   # stamp is touched last): the latest policy (himaq eval writes eval/latest.*),
-  # IQL's offline-stage policy (eval/offline.*) and the best (eval/eval.*, which
-  # the report reads).
+  # IQL's offline-stage policy (eval/offline.*), the codebook with codes drawn at
+  # random (eval/random-codes.*, the floor without RL: a report row of its own)
+  # and the best (eval/eval.*, which the report reads).
   local stamp=$dir/eval/protocol.done
   if [ "$dry_run" = 1 ] || [ "$dir/checkpoints/resume/state.json" -nt "$stamp" ]; then
     say "$agent, seed $seed: evaluating"
@@ -190,6 +192,7 @@ train_to_budget() { # agent seed
     if [ -f "$dir/checkpoints/offline/policy.safetensors" ]; then
       run "$himaq" eval "$dir" --episodes "$episodes" --checkpoint offline
     fi
+    run "$himaq" eval "$dir" --episodes "$episodes" --random-codes
     run "$himaq" eval "$dir" --episodes "$episodes"
     run touch "$stamp"
     report

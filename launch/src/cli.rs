@@ -235,6 +235,11 @@ pub struct EvalArgs {
     /// offline one (eval/offline.*).
     #[arg(long, value_enum, default_value_t = CheckpointChoice::Best)]
     pub checkpoint: CheckpointChoice,
+    /// No policy: each decision a code drawn uniformly at random (as the warm-up
+    /// draws them), decoded by the run's codebook; what the codebook does without
+    /// RL, a floor for the run's own scores (eval/random-codes.*).
+    #[arg(long, conflicts_with = "checkpoint")]
+    pub random_codes: bool,
     /// Threads for rollouts and distances (default: one per core).
     #[arg(long)]
     pub threads: Option<usize>,

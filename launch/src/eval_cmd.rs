@@ -7,7 +7,8 @@
 //! demos against the test split). The two references are computed once per run
 //! and cached in `<run>/eval/reference.json`; results go to `<run>/eval/eval.json`
 //! and `eval.md` (the latest policy's to `latest.*`, IQL's offline one's to
-//! `offline.*`).
+//! `offline.*`; with `--random-codes`, codes drawn at random through the run's
+//! codebook, to `random-codes.*`).
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -72,7 +73,19 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     let pretrained = himaq_common::codebook::pretrained_run(&cfg)?.to_path_buf();
     // Behaviour cloning has no evaluation rounds: its one policy is the latest.
     let selected = cfg.train.algo != Algorithm::Bc;
-    let (policy_path, which) = checkpoint(run_dir, args.checkpoint, selected)?;
+    let policy = match args.random_codes {
+        true => {
+            anyhow::ensure!(
+                cfg.train.algo != Algorithm::Bc && !cfg.acts_with_primitive_actions(),
+                "--random-codes draws codes of the run's codebook, and {} acts without one (its agent: {})",
+                run_dir.display(),
+                crate::report_cmd::agent_name(&cfg)
+            );
+            None
+        }
+        false => Some(checkpoint(run_dir, args.checkpoint, selected)?),
+    };
+    let which = policy.as_ref().map_or(RANDOM_CODES, |(_, which)| *which);
     let source = demos::locate(task, args.demos.as_deref().or(cfg.data.demos.as_deref()))?;
     let loaded = demos::load(&source, task)?;
     let origin = demos::DemoOrigin::of_set(&loaded)
@@ -159,13 +172,24 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         }
     };
 
-    tracing::info!(
-        "{} deterministic episodes with the {which} policy ({})",
-        args.episodes,
-        policy_path.display()
-    );
+    match &policy {
+        Some((path, _)) => tracing::info!(
+            "{} deterministic episodes with the {which} policy ({})",
+            args.episodes,
+            path.display()
+        ),
+        None => tracing::info!(
+            "{} episodes of codes drawn uniformly at random, decoded by {}",
+            args.episodes,
+            pretrained.display()
+        ),
+    }
     let episodes = parallel(args.episodes, threads, |i| {
-        agent_episode(&cfg, &policy_path, Start::Seed(final_seeds.seed(i as u64)))
+        let seed = final_seeds.seed(i as u64);
+        match &policy {
+            Some((path, _)) => agent_episode(&cfg, path, Start::Seed(seed)),
+            None => random_code_episode(&cfg, seed),
+        }
     })?;
     let per_episode = parallel(episodes.len(), threads, |i| {
         to_test(&episodes[i].trajectory)
@@ -193,7 +217,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         "return": mean_return,
         "dtw_s": pair(raw.dtw_s, normalized.dtw_s), "dtw_a": pair(raw.dtw_a, normalized.dtw_a),
         "wd_s": pair(raw.wd_s, normalized.wd_s), "wd_a": pair(raw.wd_a, normalized.wd_a),
-        "dtw_mode": mode, "checkpoint": which, "policy": policy_path,
+        "dtw_mode": mode, "checkpoint": which, "policy": policy.as_ref().map(|(path, _)| path),
         "reference": { "random": references.random, "human": references.human, "random_episodes": args.random_episodes, "random_success_d4rl": references.random_success_d4rl },
         "test_episodes": test_eps,
         "demonstrations": origin.label(),
@@ -207,7 +231,10 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<ExitCode> {
             "rule": "an episode resets with one seed of a range; the final evaluation's range starts at derive_seed(run seed, \"final\"), the selection rounds' at derive_seed(run seed, \"select\"), and the two never overlap",
         },
     });
-    let stem = results_stem(args.checkpoint);
+    let stem = match &policy {
+        Some(_) => results_stem(args.checkpoint),
+        None => RANDOM_CODES,
+    };
     let json_path = eval_dir.join(format!("{stem}.json"));
     himaq_common::run_dir::write_atomically(&json_path, serde_json::to_string_pretty(&result)?)?;
     let table = markdown(&result);
@@ -220,6 +247,9 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     }
     Ok(ExitCode::SUCCESS)
 }
+
+/// The name of `--random-codes` results: their `checkpoint` and their files' stem.
+pub(crate) const RANDOM_CODES: &str = "random-codes";
 
 /// What `success` in the results means.
 const SUCCESS_RULE: &str = "final step: goal achieved at the last step of the episode, as the paper counts it (MAQ's human_similarity_utils.py); success_d4rl is D4RL's rule (goal achieved on more than 25 steps)";
@@ -389,15 +419,40 @@ pub(crate) fn agent_episode(
     let mut env = AdroitEnv::new(task, &assets::locate(cfg.data.assets.as_deref())?)?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
     let r = rollout::rollout(&mut env, codebook.as_ref(), &policy, start, true, &mut rng)?;
-    Ok(Episode {
-        episode_return: r.episode_return,
-        success_d4rl: r.success_d4rl,
-        success_final: r.success_final,
-        trajectory: Trajectory {
-            states: flatten(r.states),
-            actions: flatten(r.actions),
-        },
-    })
+    Ok(Episode::of(r))
+}
+
+/// Codes drawn uniformly at random from an evaluation seed's start, decoded by
+/// the run's codebook: what the codebook does with no policy to choose for it.
+fn random_code_episode(cfg: &TrainConfig, seed: u64) -> anyhow::Result<Episode> {
+    let (codebook, policy) = rollout::acting_parts(cfg)?;
+    // Zero weights give every code the same logit, so sampling the policy draws
+    // codes uniformly, as the warm-up does.
+    tch::no_grad(|| {
+        for mut variable in policy.vs.trainable_variables() {
+            let _ = variable.zero_();
+        }
+    });
+    let mut env = AdroitEnv::new(cfg.run.task, &assets::locate(cfg.data.assets.as_deref())?)?;
+    let mut rng =
+        rand_chacha::ChaCha8Rng::seed_from_u64(derive_seed(&[cfg.run.seed, 0x636f6465, seed]));
+    let start = Start::Seed(seed);
+    let r = rollout::rollout(&mut env, codebook.as_ref(), &policy, start, false, &mut rng)?;
+    Ok(Episode::of(r))
+}
+
+impl Episode {
+    fn of(r: rollout::Rollout) -> Self {
+        Self {
+            episode_return: r.episode_return,
+            success_d4rl: r.success_d4rl,
+            success_final: r.success_final,
+            trajectory: Trajectory {
+                states: flatten(r.states),
+                actions: flatten(r.actions),
+            },
+        }
+    }
 }
 
 /// Behaviour cloning's deterministic actions, one primitive step per decision.

@@ -7,7 +7,10 @@
 //! seeds, and from 5 seeds on the interquartile mean; an Average row per agent
 //! over its tasks with the pooled seed std sqrt(mean s_i^2), as the paper
 //! aggregates. Writes `report.md`, `report.csv`, and SVG plots: learning curves
-//! with seed bands and bars of each agent's scores.
+//! with seed bands and bars of each agent's scores. A run evaluated with
+//! `himaq eval --random-codes` adds a row for its codebook with codes drawn at
+//! random (once per codebook, however many agents share it): the floor the
+//! codebook sets without RL.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -61,6 +64,9 @@ struct Evaluated {
     task: String,
     eval: Value,
     training: Training,
+    /// False for a codebook's random-codes evaluation: nothing was trained, so
+    /// the run's learning curves are not its.
+    trained: bool,
 }
 
 /// What a run's evaluation rounds and value watch showed during training (from
@@ -119,11 +125,7 @@ pub(crate) fn agent_name(cfg: &TrainConfig) -> String {
         }
         _ => {}
     }
-    let base = if cfg.codebook.levels == 2 {
-        "HiMAQ"
-    } else {
-        "MAQ"
-    };
+    let base = codebook_name(cfg);
     let algo = cfg.train.algo.name().to_uppercase();
     let mut variant = Vec::new();
     if cfg.train.policy_over == PolicyOver::Action && cfg.codebook.levels == 2 {
@@ -144,6 +146,15 @@ pub(crate) fn agent_name(cfg: &TrainConfig) -> String {
         format!("{base}+{algo}")
     } else {
         format!("{base}+{algo} ({})", variant.join(", "))
+    }
+}
+
+/// HiMAQ's two codebook levels, or MAQ's one.
+fn codebook_name(cfg: &TrainConfig) -> &'static str {
+    if cfg.codebook.levels == 2 {
+        "HiMAQ"
+    } else {
+        "MAQ"
     }
 }
 
@@ -240,28 +251,56 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<ExitCode> {
 
 fn load_runs(dirs: &[PathBuf]) -> anyhow::Result<Vec<Evaluated>> {
     let mut runs = Vec::new();
+    let mut random_codes = Vec::new();
+    // (codebook, seed, task) whose random codes are in: agents of one seed share a codebook.
+    let mut codebooks_seen = Vec::new();
     for dir in dirs {
         let cfg: TrainConfig = config::resolve(Some(&dir.join("config.toml")), &[])
             .with_context(|| format!("{} is not a training run", dir.display()))?;
-        let eval_path = dir.join("eval/eval.json");
-        let eval: Value =
-            serde_json::from_str(&std::fs::read_to_string(&eval_path).with_context(|| {
-                format!(
-                    "{} has no evaluation: run `himaq eval {}` first",
-                    dir.display(),
-                    dir.display()
-                )
-            })?)
-            .with_context(|| format!("{} is not valid JSON", eval_path.display()))?;
+        let eval = read_eval(&dir.join("eval/eval.json")).with_context(|| {
+            format!(
+                "{} has no evaluation: run `himaq eval {}` first",
+                dir.display(),
+                dir.display()
+            )
+        })?;
         runs.push(Evaluated {
             dir: dir.clone(),
             agent: agent_name(&cfg),
             task: task_label(cfg.run.task.name(), &eval),
             eval,
             training: Training::read(dir),
+            trained: true,
+        });
+        let random_path = dir.join(format!("eval/{}.json", crate::eval_cmd::RANDOM_CODES));
+        // Same codebook, same seed: the same episodes.
+        let key = (
+            cfg.train.pretrained.clone(),
+            cfg.run.seed,
+            cfg.run.task.name(),
+        );
+        if !random_path.is_file() || codebooks_seen.contains(&key) {
+            continue;
+        }
+        codebooks_seen.push(key);
+        let eval = read_eval(&random_path)?;
+        random_codes.push(Evaluated {
+            dir: dir.clone(),
+            agent: format!("{} codebook, codes at random", codebook_name(&cfg)),
+            task: task_label(cfg.run.task.name(), &eval),
+            eval,
+            training: Training::default(),
+            trained: false,
         });
     }
+    runs.extend(random_codes);
     Ok(runs)
+}
+
+fn read_eval(path: &Path) -> anyhow::Result<Value> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{} is not valid JSON", path.display()))
 }
 
 /// A task's name in the tables, marked where its scores are distances to
@@ -571,6 +610,7 @@ fn write_plots(
             y_label: key.into(),
             series: groups
                 .iter()
+                .filter(|(_, members)| members.iter().all(|r| r.trained))
                 .map(|((agent, task), members)| seed_band(&format!("{agent} {task}"), members, key))
                 .collect(),
             log_y: false,

@@ -80,6 +80,7 @@ fn protocol_trains_evaluates_reports_and_resumes() {
         "eval/eval.json",
         "eval/latest.json",
         "eval/latest.md",
+        "eval/random-codes.json",
         "eval/protocol.done",
     ] {
         assert!(agent.join(file).is_file(), "{file} missing: {stderr}");
@@ -93,6 +94,10 @@ fn protocol_trains_evaluates_reports_and_resumes() {
     );
     let report = std::fs::read_to_string(out.join("report/report.md")).unwrap();
     assert!(report.contains("| HiMAQ+RLPD | door | 1 |"), "{report}");
+    assert!(
+        report.contains("| HiMAQ codebook, codes at random | door | 1 |"),
+        "{report}"
+    );
     assert_eq!(
         stderr.matches("report over").count(),
         1,

@@ -232,6 +232,24 @@ fn rlpd_learns_evaluates_stops_and_resumes() {
     assert_eq!(saved("latest.json")["checkpoint"], "latest");
     assert_eq!(saved("eval.json")["checkpoint"], "best");
     assert!(out.join("eval/latest.md").is_file());
+    // No policy at all: codes drawn at random through the run's codebook, the
+    // floor its scores are read against; beside the others, on the same seeds.
+    let (random, _) = eval(&["--random-codes"]);
+    assert_eq!(random["checkpoint"], "random-codes");
+    assert!(random["policy"].is_null(), "{random}");
+    assert_eq!(
+        random["episode_seeds"]["final"],
+        e["episode_seeds"]["final"]
+    );
+    assert_eq!(saved("random-codes.json")["checkpoint"], "random-codes");
+    assert_eq!(saved("eval.json")["checkpoint"], "best");
+    let (output, _, stderr) = run(binary("himaq").arg("eval").arg(&out).args([
+        "--random-codes",
+        "--checkpoint",
+        "latest",
+    ]));
+    assert!(!output.status.success());
+    assert!(stderr.contains("cannot be used with"), "{stderr}");
 
     // The report over the (one-seed) run.
     let report = tmp.path().join("report");
@@ -243,6 +261,7 @@ fn rlpd_learns_evaluates_stops_and_resumes() {
     assert!(output.status.success(), "{stderr}");
     assert!(
         stdout.contains("| HiMAQ+RLPD (sac.updates_per_decision=1.0) | door | 1 |")
+            && stdout.contains("| HiMAQ codebook, codes at random | door | 1 |")
             && stdout.contains("Average")
             && stdout.contains("| success | success (D4RL) |")
             && stdout.contains("95% bootstrap confidence interval"),
@@ -461,6 +480,9 @@ fn bc_clones_the_train_split_and_is_evaluated_and_reported() {
 
     let table = report_markdown(&[&out], &tmp.path().join("report"));
     assert!(table.contains("| BC | door |"), "{table}");
+    let (output, _, stderr) = run(binary("himaq").arg("eval").arg(&out).arg("--random-codes"));
+    assert!(!output.status.success());
+    assert!(stderr.contains("acts without one"), "{stderr}");
     assert!(table.contains("| BC (paper) | door | 0.18"), "{table}");
 
     let (output, _, stderr) = run(binary("himaq").args(["train", "--resume"]).arg(&out));
