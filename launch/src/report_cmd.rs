@@ -257,22 +257,26 @@ fn load_runs(dirs: &[PathBuf]) -> anyhow::Result<Vec<Evaluated>> {
     for dir in dirs {
         let cfg: TrainConfig = config::resolve(Some(&dir.join("config.toml")), &[])
             .with_context(|| format!("{} is not a training run", dir.display()))?;
-        let eval = read_eval(&dir.join("eval/eval.json")).with_context(|| {
-            format!(
-                "{} has no evaluation: run `himaq eval {}` first",
-                dir.display(),
-                dir.display()
-            )
-        })?;
-        runs.push(Evaluated {
-            dir: dir.clone(),
-            agent: agent_name(&cfg),
-            task: task_label(cfg.run.task.name(), &eval),
-            eval,
-            training: Training::read(dir),
-            trained: true,
-        });
+        let eval_path = dir.join("eval/eval.json");
         let random_path = dir.join(format!("eval/{}.json", crate::eval_cmd::RANDOM_CODES));
+        // A run evaluated only with --random-codes stands for its codebook alone.
+        if eval_path.is_file() || !random_path.is_file() {
+            let eval = read_eval(&eval_path).with_context(|| {
+                format!(
+                    "{} has no evaluation: run `himaq eval {}` first",
+                    dir.display(),
+                    dir.display()
+                )
+            })?;
+            runs.push(Evaluated {
+                dir: dir.clone(),
+                agent: agent_name(&cfg),
+                task: task_label(cfg.run.task.name(), &eval),
+                eval,
+                training: Training::read(dir),
+                trained: true,
+            });
+        }
         // Same codebook, same seed: the same episodes.
         let key = (
             cfg.train.pretrained.clone(),

@@ -276,6 +276,21 @@ fn rlpd_learns_evaluates_stops_and_resumes() {
     ] {
         assert!(report.join(file).is_file(), "{file} missing");
     }
+    // A folder with the random codes' results alone reports the codebook's floor.
+    let floor = tmp.path().join("floor");
+    std::fs::create_dir_all(floor.join("eval")).unwrap();
+    std::fs::copy(out.join("config.toml"), floor.join("config.toml")).unwrap();
+    std::fs::copy(
+        out.join("eval/random-codes.json"),
+        floor.join("eval/random-codes.json"),
+    )
+    .unwrap();
+    let table = report_markdown(&[&floor], &tmp.path().join("floor-report"));
+    assert!(
+        table.contains("| HiMAQ codebook, codes at random | door | 1 |")
+            && !table.contains("| HiMAQ+RLPD"),
+        "{table}"
+    );
 
     // A finished run refuses to resume without a larger budget.
     let (output, _, stderr) = run(binary("himaq").args(["train", "--resume"]).arg(&out));
