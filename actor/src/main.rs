@@ -45,7 +45,11 @@ fn main() -> anyhow::Result<()> {
     }
     let result = run(&args, &cfg, &stop);
     if let Err(err) = &result {
-        tracing::error!(actor = args.actor_id, "actor stopped: {err:#}");
+        tracing::error!(
+            actor = args.actor_id,
+            "actor stopped: {}",
+            himaq_common::logging::error_chain(err.chain())
+        );
     }
     result
 }

@@ -22,3 +22,55 @@ pub fn init(log: &LogSection) {
         LogFormat::Json => builder.json().with_current_span(false).try_init(),
     };
 }
+
+/// An error and its causes on one line, `outer: cause: ...`, as `{:#}` of an
+/// `anyhow::Error` prints them, but without a cause that the message before it
+/// already ends with: the error enums here name their cause in their own message
+/// and also keep it as `source`, which `{:#}` would print twice.
+pub fn error_chain<'a>(
+    chain: impl IntoIterator<Item = &'a (dyn std::error::Error + 'static)>,
+) -> String {
+    let mut line = String::new();
+    for error in chain {
+        let message = error.to_string();
+        if line.ends_with(&message) {
+            continue;
+        }
+        if !line.is_empty() {
+            line.push_str(": ");
+        }
+        line.push_str(&message);
+    }
+    line
+}
+
+#[cfg(test)]
+mod tests {
+    use super::error_chain;
+
+    #[derive(Debug, thiserror::Error)]
+    #[error("cannot read config file x.toml: {source}")]
+    struct Read {
+        source: std::io::Error,
+    }
+
+    #[test]
+    fn a_cause_named_in_its_message_is_printed_once() {
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
+        let error = Read { source: io };
+        let chain: Vec<&(dyn std::error::Error + 'static)> =
+            vec![&error, std::error::Error::source(&error).unwrap()];
+        assert_eq!(
+            error_chain(chain),
+            "cannot read config file x.toml: no such file"
+        );
+    }
+
+    #[test]
+    fn other_causes_are_joined() {
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
+        let outer = std::io::Error::other("opening the run");
+        let chain: Vec<&(dyn std::error::Error + 'static)> = vec![&outer, &io];
+        assert_eq!(error_chain(chain), "opening the run: no such file");
+    }
+}

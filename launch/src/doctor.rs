@@ -240,7 +240,14 @@ fn check_rendering(assets_dir: &Result<std::path::PathBuf, assets::AssetsError>)
     })();
     let (gl, seconds) = match frame {
         Ok(done) => done,
-        Err(err) => return Check::problem("render", Status::Warn, format!("{err:#}"), FIX),
+        Err(err) => {
+            return Check::problem(
+                "render",
+                Status::Warn,
+                himaq_common::logging::error_chain(err.chain()),
+                FIX,
+            )
+        }
     };
     let ffmpeg = std::process::Command::new("ffmpeg")
         .arg("-version")

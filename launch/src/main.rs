@@ -43,7 +43,7 @@ fn main() -> std::process::ExitCode {
     match outcome {
         Ok(code) => code,
         Err(err) => {
-            eprintln!("error: {err:#}");
+            eprintln!("error: {}", himaq_common::logging::error_chain(err.chain()));
             std::process::ExitCode::FAILURE
         }
     }
