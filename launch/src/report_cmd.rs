@@ -149,6 +149,25 @@ pub(crate) fn agent_name(cfg: &TrainConfig) -> String {
     }
 }
 
+/// A codebook's row with codes drawn at random, with the preset keys the run
+/// set otherwise that shape the codebook itself (its initialisation, its
+/// windows), so that codebooks pretrained differently are rows apart.
+fn random_codes_name(cfg: &TrainConfig) -> String {
+    let base = format!("{} codebook, codes at random", codebook_name(cfg));
+    let shaping: Vec<String> = preset_departures(cfg)
+        .into_iter()
+        .filter(|d| {
+            ["run.", "codebook.", "data."]
+                .iter()
+                .any(|p| d.starts_with(p))
+        })
+        .collect();
+    match shaping.is_empty() {
+        true => base,
+        false => format!("{base} ({})", shaping.join(", ")),
+    }
+}
+
 /// HiMAQ's two codebook levels, or MAQ's one.
 fn codebook_name(cfg: &TrainConfig) -> &'static str {
     if cfg.codebook.levels == 2 {
@@ -290,7 +309,7 @@ fn load_runs(dirs: &[PathBuf]) -> anyhow::Result<Vec<Evaluated>> {
         let eval = read_eval(&random_path)?;
         random_codes.push(Evaluated {
             dir: dir.clone(),
-            agent: format!("{} codebook, codes at random", codebook_name(&cfg)),
+            agent: random_codes_name(&cfg),
             task: task_label(cfg.run.task.name(), &eval),
             eval,
             training: Training::default(),
