@@ -76,7 +76,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     let policy = match args.random_codes {
         true => {
             anyhow::ensure!(
-                cfg.train.algo != Algorithm::Bc && !cfg.acts_with_primitive_actions(),
+                !cfg.acts_with_primitive_actions(),
                 "--random-codes draws codes of the run's codebook, and {} acts without one (its agent: {})",
                 run_dir.display(),
                 crate::report_cmd::agent_name(&cfg)
