@@ -34,8 +34,13 @@ struct Args {
     generation: u64,
 }
 
-fn main() -> anyhow::Result<()> {
+fn main() -> std::process::ExitCode {
     let args = Args::parse();
+    let result = start(&args).map(|()| std::process::ExitCode::SUCCESS);
+    logging::exit_status(&format!("actor {}", args.actor_id), result)
+}
+
+fn start(args: &Args) -> anyhow::Result<()> {
     let cfg: TrainConfig = config::resolve(Some(&args.run_dir.join("config.toml")), &[])?;
     logging::init(&cfg.log);
     tch::set_num_threads(1);
@@ -43,15 +48,7 @@ fn main() -> anyhow::Result<()> {
     for signal in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
         signal_hook::flag::register(signal, stop.clone())?;
     }
-    let result = run(&args, &cfg, &stop);
-    if let Err(err) = &result {
-        tracing::error!(
-            actor = args.actor_id,
-            "actor stopped: {}",
-            himaq_common::logging::error_chain(err.chain())
-        );
-    }
-    result
+    run(args, &cfg, &stop)
 }
 
 fn run(args: &Args, cfg: &TrainConfig, stop: &Arc<AtomicBool>) -> anyhow::Result<()> {

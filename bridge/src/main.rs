@@ -65,8 +65,16 @@ enum Role {
     },
 }
 
-fn main() -> anyhow::Result<ExitCode> {
+fn main() -> ExitCode {
     let args = Args::parse();
+    let process = match &args.role {
+        Role::Learner { .. } => "bridge (learner side)",
+        Role::Actors { .. } => "bridge (actor side)",
+    };
+    logging::exit_status(process, run(args))
+}
+
+fn run(args: Args) -> anyhow::Result<ExitCode> {
     let stop = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
         signal_hook::flag::register(signal, stop.clone())?;

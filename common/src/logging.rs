@@ -44,6 +44,28 @@ pub fn error_chain<'a>(
     line
 }
 
+/// The end of a process's `main`: on error, one line naming the process and the
+/// error's causes (through the log when one is installed, so JSON logs stay JSON;
+/// on stderr otherwise) and exit status 1. Returning the error from `main` instead
+/// would print Rust's multi-line `Debug` form after it, every cause again.
+pub fn exit_status<E: AsRef<dyn std::error::Error + 'static>>(
+    process: &str,
+    result: Result<std::process::ExitCode, E>,
+) -> std::process::ExitCode {
+    match result {
+        Ok(code) => code,
+        Err(error) => {
+            let line = error_chain(std::iter::successors(Some(error.as_ref()), |e| e.source()));
+            if tracing::dispatcher::has_been_set() {
+                tracing::error!("{process} stopped: {line}");
+            } else {
+                eprintln!("error: {process} stopped: {line}");
+            }
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::error_chain;

@@ -33,8 +33,12 @@ struct Args {
     resume: bool,
 }
 
-fn main() -> anyhow::Result<()> {
-    let args = Args::parse();
+fn main() -> std::process::ExitCode {
+    let result = run(&Args::parse()).map(|()| std::process::ExitCode::SUCCESS);
+    logging::exit_status("learner", result)
+}
+
+fn run(args: &Args) -> anyhow::Result<()> {
     let cfg: TrainConfig = config::resolve(Some(&args.run_dir.join("config.toml")), &[])?;
     logging::init(&cfg.log);
     // Before any thread that computes starts, so that they all inherit it.

@@ -76,3 +76,39 @@ mod toml_like {
         table
     }
 }
+
+/// The processes `himaq train` starts fail on one line naming the process and the
+/// cause, not Rust's multi-line `Debug` form that repeats every cause.
+#[test]
+fn a_process_without_its_run_folder_fails_on_one_line() {
+    let missing = tempfile::tempdir().unwrap().path().join("no-such-run");
+    let run_dir = missing.to_str().unwrap();
+    for (bin, args, process) in [
+        (
+            "himaq-learner",
+            vec!["--run-dir", run_dir, "--run-id", "r"],
+            "learner",
+        ),
+        (
+            "himaq-actor",
+            vec!["--run-dir", run_dir, "--run-id", "r", "--actor-id", "3"],
+            "actor 3",
+        ),
+        (
+            "himaq-bridge",
+            vec!["learner", "--run-dir", run_dir, "--run-id", "r"],
+            "bridge (learner side)",
+        ),
+    ] {
+        let (output, _, stderr) = run(binary(bin).args(&args));
+        assert_eq!(output.status.code(), Some(1), "{bin}: {stderr}");
+        let lines: Vec<&str> = stderr.lines().collect();
+        assert_eq!(lines.len(), 1, "{bin}: {stderr}");
+        assert!(
+            lines[0].starts_with(&format!("error: {process} stopped: ")),
+            "{bin}: {stderr}"
+        );
+        assert!(lines[0].contains("config.toml"), "{bin}: {stderr}");
+        assert!(!stderr.contains("Caused by"), "{bin}: {stderr}");
+    }
+}
