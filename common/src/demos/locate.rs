@@ -68,34 +68,55 @@ pub fn shipped_dir() -> PathBuf {
 /// user's folder, then the shipped ones. An explicit path that does not exist
 /// is an error, not a reason to look elsewhere.
 pub fn locate(task: Task, explicit: Option<&Path>) -> Result<DemoSource, LocateDemosError> {
-    let from_env = std::env::var_os("HIMAQ_DEMOS").map(PathBuf::from);
-    let mut looked = Vec::new();
-    for (path, must_exist) in [
-        (explicit.map(Path::to_path_buf), true),
-        (from_env, true),
-        (Some(default_dir()), false),
-        (Some(shipped_dir()), false),
-    ] {
-        let Some(path) = path else { continue };
-        if !path.exists() {
-            if must_exist {
-                return Err(LocateDemosError::Missing { path });
-            }
-            looked.push(path);
-            continue;
-        }
-        if path.is_dir() && detect_format(&path).is_none() {
-            if let Some(found) = find_in_dir(task, &path) {
-                return Ok(found);
-            }
-            looked.push(path);
-            continue;
-        }
-        let format = detect_format(&path)
-            .ok_or_else(|| LocateDemosError::UnknownFormat { path: path.clone() })?;
-        return Ok(DemoSource { path, format });
+    SearchPath {
+        explicit: explicit.map(Path::to_path_buf),
+        from_env: std::env::var_os("HIMAQ_DEMOS").map(PathBuf::from),
+        user_dir: default_dir(),
+        shipped_dir: shipped_dir(),
     }
-    Err(LocateDemosError::NotFound { task, looked })
+    .locate(task)
+}
+
+/// The places [`locate`] looks, in its order; a value of its own so the search
+/// can be tested apart from the user's folders.
+#[derive(Debug, Clone)]
+struct SearchPath {
+    explicit: Option<PathBuf>,
+    from_env: Option<PathBuf>,
+    user_dir: PathBuf,
+    shipped_dir: PathBuf,
+}
+
+impl SearchPath {
+    fn locate(self, task: Task) -> Result<DemoSource, LocateDemosError> {
+        let mut looked = Vec::new();
+        for (path, must_exist) in [
+            (self.explicit, true),
+            (self.from_env, true),
+            (Some(self.user_dir), false),
+            (Some(self.shipped_dir), false),
+        ] {
+            let Some(path) = path else { continue };
+            if !path.exists() {
+                if must_exist {
+                    return Err(LocateDemosError::Missing { path });
+                }
+                looked.push(path);
+                continue;
+            }
+            if path.is_dir() && detect_format(&path).is_none() {
+                if let Some(found) = find_in_dir(task, &path) {
+                    return Ok(found);
+                }
+                looked.push(path);
+                continue;
+            }
+            let format = detect_format(&path)
+                .ok_or_else(|| LocateDemosError::UnknownFormat { path: path.clone() })?;
+            return Ok(DemoSource { path, format });
+        }
+        Err(LocateDemosError::NotFound { task, looked })
+    }
 }
 
 /// The format of a path by its name and shape (contents are checked by the loaders).
@@ -168,8 +189,15 @@ mod tests {
 
     #[test]
     fn not_found_says_what_to_get() {
+        // Every place empty, whatever this machine's own folders hold.
         let dir = tempfile::tempdir().unwrap();
-        let text = match locate(Task::Hammer, Some(dir.path())) {
+        let search = SearchPath {
+            explicit: Some(dir.path().to_path_buf()),
+            from_env: None,
+            user_dir: dir.path().join("user"),
+            shipped_dir: shipped_dir(),
+        };
+        let text = match search.locate(Task::Hammer) {
             Err(err @ LocateDemosError::NotFound { .. }) => err.to_string(),
             other => panic!("expected NotFound, got {other:?}"),
         };
