@@ -33,7 +33,7 @@ pub fn pretrain_into(cfg: &PretrainConfig) -> anyhow::Result<PathBuf> {
     let name = run_dir::default_name(task.name(), "pretrain", cfg.codebook.levels, cfg.run.seed);
     let dir = run_dir::create(cfg.run.out.as_deref(), &name)?;
     std::fs::write(dir.join("config.toml"), config::to_toml(cfg))?;
-    crate::provenance::record(&dir, "pretrain")?;
+    crate::provenance::record(&dir, "pretrain", cfg.data.assets.as_deref())?;
     tracing::info!(
         "pretraining {} codebook on {} {} demos ({}) into {}",
         if cfg.codebook.levels == 2 {

@@ -62,7 +62,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     cfg.run.out = Some(dir.canonicalize()?);
     check_cluster(&mut cfg)?;
     std::fs::write(dir.join("config.toml"), config::to_toml(&cfg))?;
-    crate::provenance::record(&dir, "train")?;
+    crate::provenance::record(&dir, "train", cfg.data.assets.as_deref())?;
     if cfg.train.algo == Algorithm::Bc {
         let code = crate::bc_train::train(&cfg, &dir)?;
         println!("{}", dir.display());
@@ -111,7 +111,7 @@ fn resume(args: &TrainArgs, dir: &Path) -> anyhow::Result<ExitCode> {
         std::fs::write(&file, config::to_toml(&cfg))?;
     }
     let generation = state.next_generation;
-    crate::provenance::record(dir, "resume")?;
+    crate::provenance::record(dir, "resume", cfg.data.assets.as_deref())?;
     tracing::info!(
         "resuming {} at {done} of {} macro decisions",
         dir.display(),
@@ -161,7 +161,7 @@ fn from_offline(args: &TrainArgs, source: &Path) -> anyhow::Result<ExitCode> {
     cfg.run.out = Some(dir.canonicalize()?);
     check_cluster(&mut cfg)?;
     std::fs::write(dir.join("config.toml"), config::to_toml(&cfg))?;
-    crate::provenance::record(&dir, "from-offline")?;
+    crate::provenance::record(&dir, "from-offline", cfg.data.assets.as_deref())?;
     let state = checkpoint::load_state(&checkpoints)?;
     tracing::info!(
         "a new online stage from the offline checkpoint of {} ({} updates) into {}",
