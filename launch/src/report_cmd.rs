@@ -67,6 +67,77 @@ struct Evaluated {
     /// False for a codebook's random-codes evaluation: nothing was trained, so
     /// the run's learning curves are not its.
     trained: bool,
+    /// The training budget (None for BC and for a codebook's random codes).
+    budget: Option<Budget>,
+}
+
+/// A run's configured length: macro decisions, or env steps for the agents
+/// over primitive actions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Budget {
+    amount: u64,
+    unit: &'static str,
+}
+
+impl Budget {
+    fn of(cfg: &TrainConfig) -> Option<Self> {
+        if cfg.train.algo == config::Algorithm::Bc {
+            return None;
+        }
+        let unit = if cfg.acts_with_primitive_actions() {
+            "env steps"
+        } else {
+            "decisions"
+        };
+        Some(Self {
+            amount: cfg.train.macro_decisions,
+            unit,
+        })
+    }
+}
+
+/// `3e5`, `2.5e5`, `1e6`; an amount with more than two significant digits as
+/// it is.
+fn short_amount(amount: u64) -> String {
+    if amount == 0 {
+        return "0".to_string();
+    }
+    let exponent = amount.ilog10();
+    let scale = 10u64.pow(exponent);
+    let tenths = 10 * amount / scale;
+    if exponent < 3 || !(10 * amount).is_multiple_of(scale) {
+        amount.to_string()
+    } else if tenths.is_multiple_of(10) {
+        format!("{}e{exponent}", tenths / 10)
+    } else {
+        format!("{}.{}e{exponent}", tenths / 10, tenths % 10)
+    }
+}
+
+/// The agents' labels, with the budget inside the variant's parentheses for
+/// every agent that appears at more than one budget in this report, on any
+/// task (`HiMAQ+RLPD (LayerNorm critics, 3e5 decisions)`), so that runs of
+/// different lengths are rows apart, and Average rows too, rather than pooled
+/// into one mean. `runs`: (agent, task, budget) of each run.
+fn labels_with_budgets(runs: &[(String, String, Option<Budget>)]) -> Vec<String> {
+    runs.iter()
+        .map(|(agent, _, budget)| {
+            let Some(budget) = budget else {
+                return agent.clone();
+            };
+            let mixed = runs
+                .iter()
+                .any(|(a, _, b)| a == agent && b.is_some_and(|b| b != *budget));
+            if !mixed {
+                return agent.clone();
+            }
+            let text = format!("{} {}", short_amount(budget.amount), budget.unit);
+            match agent.strip_suffix(')') {
+                Some(open) => format!("{open}, {text})"),
+                None => format!("{agent} ({text})"),
+            }
+        })
+        .collect()
 }
 
 /// What a run's evaluation rounds and value watch showed during training (from
@@ -294,6 +365,7 @@ fn load_runs(dirs: &[PathBuf]) -> anyhow::Result<Vec<Evaluated>> {
                 eval,
                 training: Training::read(dir),
                 trained: true,
+                budget: Budget::of(&cfg),
             });
         }
         // Same codebook, same seed: the same episodes.
@@ -314,9 +386,17 @@ fn load_runs(dirs: &[PathBuf]) -> anyhow::Result<Vec<Evaluated>> {
             eval,
             training: Training::default(),
             trained: false,
+            budget: None,
         });
     }
     runs.extend(random_codes);
+    let keys: Vec<_> = runs
+        .iter()
+        .map(|r| (r.agent.clone(), r.task.clone(), r.budget))
+        .collect();
+    for (run, label) in runs.iter_mut().zip(labels_with_budgets(&keys)) {
+        run.agent = label;
+    }
     Ok(runs)
 }
 
@@ -700,5 +780,80 @@ fn interpolate(curve: &[(f64, f64)], x: f64) -> f64 {
             }
         }
         None => curve[curve.len() - 1].1,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn budgets_read_short() {
+        for (amount, text) in [
+            (1_000_000, "1e6"),
+            (300_000, "3e5"),
+            (250_000, "2.5e5"),
+            (20_000, "2e4"),
+            (123_456, "123456"),
+            (500, "500"),
+            (0, "0"),
+        ] {
+            assert_eq!(short_amount(amount), text, "{amount}");
+        }
+    }
+
+    #[test]
+    fn an_agent_at_two_budgets_is_two_rows() {
+        let decisions = |amount| {
+            Some(Budget {
+                amount,
+                unit: "decisions",
+            })
+        };
+        let runs = [
+            (
+                "HiMAQ+RLPD".to_string(),
+                "door".to_string(),
+                decisions(300_000),
+            ),
+            (
+                "HiMAQ+RLPD".to_string(),
+                "door".to_string(),
+                decisions(1_000_000),
+            ),
+            (
+                "HiMAQ+RLPD".to_string(),
+                "hammer".to_string(),
+                decisions(300_000),
+            ),
+            (
+                "MAQ+RLPD (LayerNorm critics)".to_string(),
+                "door".to_string(),
+                decisions(300_000),
+            ),
+            (
+                "MAQ+RLPD (LayerNorm critics)".to_string(),
+                "door".to_string(),
+                decisions(1_000_000),
+            ),
+            (
+                "HiMAQ+SAC".to_string(),
+                "door".to_string(),
+                decisions(1_000_000),
+            ),
+            ("BC".to_string(), "door".to_string(), None),
+        ];
+        assert_eq!(
+            labels_with_budgets(&runs),
+            [
+                "HiMAQ+RLPD (3e5 decisions)",
+                "HiMAQ+RLPD (1e6 decisions)",
+                "HiMAQ+RLPD (3e5 decisions)",
+                "MAQ+RLPD (LayerNorm critics, 3e5 decisions)",
+                "MAQ+RLPD (LayerNorm critics, 1e6 decisions)",
+                "HiMAQ+SAC",
+                "BC",
+            ]
+        );
     }
 }
