@@ -118,16 +118,16 @@ fn short_amount(amount: u64) -> String {
 /// every agent that appears at more than one budget in this report, on any
 /// task (`HiMAQ+RLPD (LayerNorm critics, 3e5 decisions)`), so that runs of
 /// different lengths are rows apart, and Average rows too, rather than pooled
-/// into one mean. `runs`: (agent, task, budget) of each run.
-fn labels_with_budgets(runs: &[(String, String, Option<Budget>)]) -> Vec<String> {
+/// into one mean. `runs`: (agent, budget) of each run.
+fn labels_with_budgets(runs: &[(String, Option<Budget>)]) -> Vec<String> {
     runs.iter()
-        .map(|(agent, _, budget)| {
+        .map(|(agent, budget)| {
             let Some(budget) = budget else {
                 return agent.clone();
             };
             let mixed = runs
                 .iter()
-                .any(|(a, _, b)| a == agent && b.is_some_and(|b| b != *budget));
+                .any(|(a, b)| a == agent && b.is_some_and(|b| b != *budget));
             if !mixed {
                 return agent.clone();
             }
@@ -390,10 +390,7 @@ fn load_runs(dirs: &[PathBuf]) -> anyhow::Result<Vec<Evaluated>> {
         });
     }
     runs.extend(random_codes);
-    let keys: Vec<_> = runs
-        .iter()
-        .map(|r| (r.agent.clone(), r.task.clone(), r.budget))
-        .collect();
+    let keys: Vec<_> = runs.iter().map(|r| (r.agent.clone(), r.budget)).collect();
     for (run, label) in runs.iter_mut().zip(labels_with_budgets(&keys)) {
         run.agent = label;
     }
@@ -811,37 +808,21 @@ mod tests {
             })
         };
         let runs = [
+            ("HiMAQ+RLPD".to_string(), decisions(300_000)),
+            ("HiMAQ+RLPD".to_string(), decisions(1_000_000)),
+            // Another task's run of that agent: labelled too, so that its
+            // Average rows stay apart as well.
+            ("HiMAQ+RLPD".to_string(), decisions(300_000)),
             (
-                "HiMAQ+RLPD".to_string(),
-                "door".to_string(),
-                decisions(300_000),
-            ),
-            (
-                "HiMAQ+RLPD".to_string(),
-                "door".to_string(),
-                decisions(1_000_000),
-            ),
-            (
-                "HiMAQ+RLPD".to_string(),
-                "hammer".to_string(),
+                "MAQ+RLPD (LayerNorm critics)".to_string(),
                 decisions(300_000),
             ),
             (
                 "MAQ+RLPD (LayerNorm critics)".to_string(),
-                "door".to_string(),
-                decisions(300_000),
-            ),
-            (
-                "MAQ+RLPD (LayerNorm critics)".to_string(),
-                "door".to_string(),
                 decisions(1_000_000),
             ),
-            (
-                "HiMAQ+SAC".to_string(),
-                "door".to_string(),
-                decisions(1_000_000),
-            ),
-            ("BC".to_string(), "door".to_string(), None),
+            ("HiMAQ+SAC".to_string(), decisions(1_000_000)),
+            ("BC".to_string(), None),
         ];
         assert_eq!(
             labels_with_budgets(&runs),
