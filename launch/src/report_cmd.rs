@@ -810,8 +810,8 @@ mod tests {
         let runs = [
             ("HiMAQ+RLPD".to_string(), decisions(300_000)),
             ("HiMAQ+RLPD".to_string(), decisions(1_000_000)),
-            // Another task's run of that agent: labelled too, so that its
-            // Average rows stay apart as well.
+            // A second run at 3e5 (another seed, or another task: the check
+            // spans every task) gets the same label as the first.
             ("HiMAQ+RLPD".to_string(), decisions(300_000)),
             (
                 "MAQ+RLPD (LayerNorm critics)".to_string(),
