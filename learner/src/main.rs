@@ -235,8 +235,11 @@ fn human_transitions(cfg: &TrainConfig, codebook: &MacroVqVae) -> anyhow::Result
         Algorithm::Rlpd | Algorithm::Sac | Algorithm::Bc => cfg.rlpd.human_transitions,
     };
     let human = human_data::relabel(codebook, &loaded, &train, semantics, cfg.train.algo)?;
+    // Recorded expert rollouts fill the same replay half as people's demos;
+    // the log says which the run learns from.
+    let origin = demos::DemoOrigin::of_set(&loaded).map_or("mixed-origin", |o| o.label());
     tracing::info!(
-        "{} human macro transitions relabelled from {} train demos of {}",
+        "{} {origin} macro transitions relabelled from {} train demos of {}",
         human.len(),
         train.len(),
         source.path.display()
