@@ -487,7 +487,7 @@ impl Table {
 
     fn markdown(&self) -> String {
         let mut md = String::from(
-            "# HiMAQ report\n\nNormalised human-likeness scores (higher is better; 1 = the train-split humans, 0 = uniformly random actions) and success (the paper's: the goal achieved at the final step; D4RL's: on more than 25 steps), each as mean ± seed std [95% bootstrap confidence interval of the mean over seeds].\n\n| agent | task | seeds |",
+            "# HiMAQ report\n\nNormalised human-likeness scores (higher is better; 1 = the train-split demonstrations, people's or, on tasks marked (expert demos), an expert policy's; 0 = uniformly random actions) and success (the paper's: the goal achieved at the final step; D4RL's: on more than 25 steps), each as mean ± seed std [95% bootstrap confidence interval of the mean over seeds].\n\n| agent | task | seeds |",
         );
         for (_, _, label) in METRICS {
             md += &format!(" {label} |");
