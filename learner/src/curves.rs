@@ -19,12 +19,48 @@ pub fn series_against(records: &[Value], x_key: &str, key: &str) -> Vec<(f64, f6
         .collect()
 }
 
+/// `phase` of the line a resumed learner writes first (`runtime::Bookkeeping`),
+/// with the counters of the checkpoint it took over from.
+pub const RESUMED_PHASE: &str = "resumed";
+
+/// A run's metrics lines as its finished state came about: where a sitting
+/// stopped after its last checkpoint (a crash, a killed machine), the lines it
+/// wrote since that checkpoint describe work the next sitting redid, and are
+/// left out (the file itself keeps them).
 pub fn read_metrics(run_dir: &Path) -> std::io::Result<Vec<Value>> {
     let text = std::fs::read_to_string(run_dir.join("metrics.jsonl"))?;
-    Ok(text
+    let records = text
         .lines()
         .filter_map(|line| serde_json::from_str(line).ok())
-        .collect())
+        .collect();
+    Ok(without_superseded(records))
+}
+
+/// Drops the lines each resume superseded. A resume line names the
+/// checkpoint's counters exactly; runs from before those lines show a resume
+/// only as counters that go back, and then the first line of the new sitting
+/// stands in for the checkpoint (at most one interval's lost lines stay).
+pub fn without_superseded(records: Vec<Value>) -> Vec<Value> {
+    let count = |r: &Value, key: &str| r.get(key).and_then(Value::as_u64).unwrap_or(0);
+    let mut kept: Vec<Value> = Vec::with_capacity(records.len());
+    for record in records {
+        let (decisions, updates) = (count(&record, "macro_decisions"), count(&record, "updates"));
+        let marked = record.get("phase").and_then(Value::as_str) == Some(RESUMED_PHASE);
+        let went_back = kept.last().is_some_and(|last| {
+            count(last, "updates") > updates || count(last, "macro_decisions") > decisions
+        });
+        if marked {
+            kept.retain(|r| {
+                count(r, "macro_decisions") <= decisions && count(r, "updates") <= updates
+            });
+        } else if went_back {
+            kept.retain(|r| {
+                count(r, "macro_decisions") < decisions && count(r, "updates") < updates
+            });
+        }
+        kept.push(record);
+    }
+    kept
 }
 
 /// Writes `plots/{return,success,losses,policy,values}.svg`: episodes against
@@ -137,4 +173,68 @@ pub fn write(run_dir: &Path) -> std::io::Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    fn line(decisions: u64, updates: u64) -> Value {
+        json!({ "phase": "online", "macro_decisions": decisions, "updates": updates })
+    }
+
+    fn decisions(records: &[Value]) -> Vec<u64> {
+        records
+            .iter()
+            .map(|r| r["macro_decisions"].as_u64().unwrap())
+            .collect()
+    }
+
+    #[test]
+    fn a_resume_line_drops_what_its_checkpoint_lost() {
+        // Checkpoint at 200 decisions; the sitting went on to 400 and died.
+        let records = vec![
+            line(100, 10),
+            line(200, 20),
+            line(300, 30),
+            line(400, 40),
+            json!({ "phase": RESUMED_PHASE, "macro_decisions": 200, "updates": 20 }),
+            line(250, 25),
+            line(350, 35),
+        ];
+        assert_eq!(
+            decisions(&without_superseded(records)),
+            [100, 200, 200, 250, 350]
+        );
+    }
+
+    #[test]
+    fn counters_that_go_back_mark_an_unlabelled_resume() {
+        let records = vec![
+            line(100, 10),
+            line(200, 20),
+            line(300, 30),
+            line(250, 25),
+            line(350, 35),
+        ];
+        assert_eq!(
+            decisions(&without_superseded(records)),
+            [100, 200, 250, 350]
+        );
+    }
+
+    #[test]
+    fn a_clean_resume_and_an_offline_stage_drop_nothing() {
+        let offline = json!({ "phase": "offline", "macro_decisions": 0, "updates": 50 });
+        let records = vec![
+            offline.clone(),
+            json!({ "phase": RESUMED_PHASE, "macro_decisions": 0, "updates": 50 }),
+            line(0, 50),
+            line(100, 60),
+            json!({ "phase": RESUMED_PHASE, "macro_decisions": 100, "updates": 60 }),
+            line(200, 70),
+        ];
+        assert_eq!(without_superseded(records.clone()), records);
+    }
 }

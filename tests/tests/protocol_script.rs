@@ -138,7 +138,8 @@ fn protocol_trains_evaluates_reports_and_resumes() {
         .unwrap();
     let started = decisions(&agent);
     let deadline = Instant::now() + Duration::from_secs(120);
-    while metrics_lines(&agent) < logged + 2 {
+    // Its resume line and two more.
+    while metrics_lines(&agent) < logged + 3 {
         assert!(Instant::now() < deadline, "the resumed run logged nothing");
         std::thread::sleep(Duration::from_millis(200));
     }

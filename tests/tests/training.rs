@@ -148,8 +148,13 @@ fn rlpd_learns_evaluates_stops_and_resumes() {
     assert_eq!(after["counters"]["order_violations"], 0);
     // Episode ids went on past the first run's generations.
     assert!(after["next_generation"].as_u64() > st["next_generation"].as_u64());
+    // The new sitting's first line names the checkpoint it took over from.
     let resumed = metrics(&out);
-    let first_after = &resumed[lines.len()];
+    let mark = &resumed[lines.len()];
+    assert_eq!(mark["phase"], "resumed", "{mark}");
+    assert_eq!(mark["macro_decisions"], before["macro_decisions"], "{mark}");
+    assert_eq!(mark["updates"], before["updates"], "{mark}");
+    let first_after = &resumed[lines.len() + 1];
     assert!(first_after["macro_decisions"].as_u64() >= before["macro_decisions"].as_u64());
     assert!(first_after["updates"].as_u64() >= before["updates"].as_u64());
     assert!(first_after["elapsed_s"].as_f64() >= last["elapsed_s"].as_f64());

@@ -127,6 +127,9 @@ pub fn run(
         share_replay(&mut online, human)?;
     }
     let mut book = Bookkeeping::open(cfg, run_dir, checkpoints, &st)?;
+    if resume {
+        book.mark_resume(&st)?;
+    }
     let node = transport::node("learner")?;
     let guard = format!("--set {}.critic_layer_norm=true", cfg.algorithm_section());
     let mut watch = ValueWatch::new(human, cfg.train.gamma, guard, algo.policy().vs.device());
@@ -521,6 +524,19 @@ impl<'a> Bookkeeping<'a> {
             checkpoint_every_decisions: cfg.train.checkpoint_every_decisions,
             decisions_at_checkpoint: st.counters.macro_decisions,
         })
+    }
+
+    /// Writes the line that says where this sitting took over: the lines an
+    /// earlier sitting wrote after its last checkpoint describe work that was
+    /// lost with it, and readers drop them (`crate::curves::read_metrics`).
+    fn mark_resume(&mut self, st: &LoopState) -> Result<(), LearnerError> {
+        let c = &st.counters;
+        self.metrics.write(&serde_json::json!({
+            "phase": crate::curves::RESUMED_PHASE,
+            "step": c.macro_decisions, "macro_decisions": c.macro_decisions,
+            "updates": c.updates, "elapsed_s": st.elapsed_s,
+        }))?;
+        Ok(())
     }
 
     /// Seconds since the last metrics line (at least 0.5: a final line right
