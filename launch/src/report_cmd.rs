@@ -152,10 +152,19 @@ struct Training {
     /// Whether the batch mean Q ever passed, in size, the bound the rewards
     /// allow (`q_bound`, max |macro reward| / (1 - gamma)).
     q_past_bound: bool,
+    /// The policy's entropy on the last line that logged one.
+    last_entropy: Option<f64>,
+    /// Whether the policy is over codes: a categorical's entropy has a floor
+    /// of 0 that a collapse reaches, a Gaussian's has none.
+    over_codes: bool,
 }
 
+/// Below this many nats a policy over codes has saturated onto one code per
+/// state: its softmax passes almost no gradient, so it no longer changes.
+const COLLAPSED_ENTROPY: f64 = 1e-6;
+
 impl Training {
-    fn read(dir: &Path) -> Self {
+    fn read(dir: &Path, over_codes: bool) -> Self {
         let Ok(records) = himaq_learner::curves::read_metrics(dir) else {
             return Self::default();
         };
@@ -174,7 +183,16 @@ impl Training {
             peak_success: rounds.iter().copied().fold(f64::NAN, f64::max),
             last_success: rounds.last().copied().unwrap_or(f64::NAN),
             q_past_bound,
+            last_entropy: records
+                .iter()
+                .rev()
+                .find_map(|r| r.get("entropy")?.as_f64()),
+            over_codes,
         }
+    }
+
+    fn collapsed(&self) -> bool {
+        self.over_codes && self.last_entropy.is_some_and(|h| h < COLLAPSED_ENTROPY)
     }
 }
 
@@ -363,7 +381,7 @@ fn load_runs(dirs: &[PathBuf]) -> anyhow::Result<Vec<Evaluated>> {
                 agent: agent_name(&cfg),
                 task: task_label(cfg.run.task.name(), &eval),
                 eval,
-                training: Training::read(dir),
+                training: Training::read(dir, acts_over_codes(&cfg)),
                 trained: true,
                 budget: Budget::of(&cfg),
             });
@@ -395,6 +413,10 @@ fn load_runs(dirs: &[PathBuf]) -> anyhow::Result<Vec<Evaluated>> {
         run.agent = label;
     }
     Ok(runs)
+}
+
+fn acts_over_codes(cfg: &TrainConfig) -> bool {
+    cfg.primitive_agent().is_none() && cfg.train.algo != config::Algorithm::Bc
 }
 
 fn read_eval(path: &Path) -> anyhow::Result<Value> {
@@ -620,9 +642,10 @@ fn papers_rows(groups: &BTreeMap<(String, String), Vec<&Evaluated>>) -> String {
 
 /// The evaluation rounds during training: the peak and the last round's success
 /// (a run that learns and then collapses shows a high peak and a low last), and
-/// how many runs' critics passed the bound their rewards allow.
+/// how many runs' critics passed the bound their rewards allow and how many
+/// policies over codes ended collapsed.
 fn training_markdown(groups: &BTreeMap<(String, String), Vec<&Evaluated>>) -> String {
-    let mut md = String::from("\nDuring training (the evaluation rounds, success at the final step; Q past bound: runs whose batch mean |Q| exceeded max |macro reward| / (1 - gamma) at some point):\n\n| agent | task | seeds | peak round | last round | Q past bound |\n| --- | --- | --- | --- | --- | --- |\n");
+    let mut md = String::from("\nDuring training (the evaluation rounds, success at the final step; Q past bound: runs whose batch mean |Q| exceeded max |macro reward| / (1 - gamma) at some point; collapsed: runs over codes whose policy's last logged entropy is below 1e-6 nats):\n\n| agent | task | seeds | peak round | last round | Q past bound | collapsed |\n| --- | --- | --- | --- | --- | --- | --- |\n");
     for ((agent, task), members) in groups {
         if members.iter().all(|r| r.training.rounds == 0) {
             continue; // no evaluation rounds: behaviour cloning
@@ -633,8 +656,14 @@ fn training_markdown(groups: &BTreeMap<(String, String), Vec<&Evaluated>>) -> St
         let (peak, peak_std) = mean_std(&over(&|t| t.peak_success));
         let (last, last_std) = mean_std(&over(&|t| t.last_success));
         let past = members.iter().filter(|r| r.training.q_past_bound).count();
+        let collapsed = if members.iter().any(|r| r.training.over_codes) {
+            let n = members.iter().filter(|r| r.training.collapsed()).count();
+            format!("{n} of {}", members.len())
+        } else {
+            "—".to_string()
+        };
         md += &format!(
-            "| {agent} | {task} | {} | {peak:.2} ± {peak_std:.2} | {last:.2} ± {last_std:.2} | {past} of {} |\n",
+            "| {agent} | {task} | {} | {peak:.2} ± {peak_std:.2} | {last:.2} ± {last_std:.2} | {past} of {} | {collapsed} |\n",
             members.len(),
             members.len()
         );
@@ -643,7 +672,7 @@ fn training_markdown(groups: &BTreeMap<(String, String), Vec<&Evaluated>>) -> St
 }
 
 fn per_run_markdown(runs: &[Evaluated]) -> String {
-    let mut md = String::from("\nRaw distances, success under both rules and the D4RL score per run, and its evaluation rounds during training:\n\n| run | agent | task | seed | DTW_s | DTW_a | WD_s | WD_a | success | success (D4RL) | D4RL score | rounds | peak round | last round | Q past bound |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
+    let mut md = String::from("\nRaw distances, success under both rules and the D4RL score per run, and its evaluation rounds during training:\n\n| run | agent | task | seed | DTW_s | DTW_a | WD_s | WD_a | success | success (D4RL) | D4RL score | rounds | peak round | last round | Q past bound | entropy (last) |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
     for r in runs {
         let e = &r.eval;
         let raw = |k: &str| e[k]["raw"].as_f64().unwrap_or(f64::NAN);
@@ -657,7 +686,7 @@ fn per_run_markdown(runs: &[Evaluated]) -> String {
             }
         };
         md += &format!(
-            "| {} | {} | {} | {} | {:.1} | {:.1} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {:.1} | {:.1} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} | {} | {} | {} | {} | {} |\n",
             r.dir
                 .file_name()
                 .map(|n| n.to_string_lossy().into_owned())
@@ -676,6 +705,8 @@ fn per_run_markdown(runs: &[Evaluated]) -> String {
             round(t.peak_success),
             round(t.last_success),
             if t.q_past_bound { "yes" } else { "no" },
+            t.last_entropy
+                .map_or("—".to_string(), |h| format!("{h:.1e}")),
         );
     }
     md
@@ -836,5 +867,33 @@ mod tests {
                 "BC",
             ]
         );
+    }
+
+    #[test]
+    fn a_policy_over_codes_is_collapsed_when_its_last_entropy_is_near_zero() {
+        let run = tempfile::tempdir().unwrap();
+        let write = |entropies: &[f64]| {
+            let lines: String = entropies
+                .iter()
+                .enumerate()
+                .map(|(i, h)| {
+                    format!("{{\"macro_decisions\":{i},\"updates\":{i},\"entropy\":{h}}}\n")
+                })
+                .collect();
+            std::fs::write(run.path().join("metrics.jsonl"), lines).unwrap();
+        };
+        // Low once and recovered: not collapsed.
+        write(&[0.5, 1e-9, 0.02]);
+        assert!(!Training::read(run.path(), true).collapsed());
+        write(&[0.5, 0.02, 2e-18]);
+        let collapsed = Training::read(run.path(), true);
+        assert_eq!(collapsed.last_entropy, Some(2e-18));
+        assert!(collapsed.collapsed());
+        // A Gaussian's entropy has no floor: never called collapsed.
+        write(&[-3.0, -20.0]);
+        assert!(!Training::read(run.path(), false).collapsed());
+        // No metrics at all: nothing to say.
+        std::fs::remove_file(run.path().join("metrics.jsonl")).unwrap();
+        assert_eq!(Training::read(run.path(), true).last_entropy, None);
     }
 }

@@ -630,6 +630,13 @@ fn rlpd_sac_and_iql_over_primitive_actions_train_resume_and_are_reported() {
         "{table}"
     );
     assert!(table.contains("| RLPD (paper) | door | -0.06"), "{table}");
+    // A Gaussian's entropy has no floor: the collapse column stays empty.
+    assert!(
+        table.lines().any(|l| l
+            .starts_with("| SAC (batch_size=64, updates_per_step=0.5) | door |")
+            && l.ends_with("| — |")),
+        "{table}"
+    );
     assert!(table.contains("| SAC (paper) | door | -0.39"), "{table}");
 
     // IQL over primitive actions: its offline stage on the human transitions,
