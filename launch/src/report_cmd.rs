@@ -160,7 +160,8 @@ struct Training {
 }
 
 /// Below this many nats a policy over codes has saturated onto one code per
-/// state: its softmax passes almost no gradient, so it no longer changes.
+/// state: its softmax passes almost no gradient, so it changes little, if at
+/// all, until the critics' values for its codes move far apart.
 const COLLAPSED_ENTROPY: f64 = 1e-6;
 
 impl Training {
