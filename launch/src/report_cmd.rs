@@ -382,7 +382,7 @@ fn load_runs(dirs: &[PathBuf]) -> anyhow::Result<Vec<Evaluated>> {
                 agent: agent_name(&cfg),
                 task: task_label(cfg.run.task.name(), &eval),
                 eval,
-                training: Training::read(dir, acts_over_codes(&cfg)),
+                training: Training::read(dir, !cfg.acts_with_primitive_actions()),
                 trained: true,
                 budget: Budget::of(&cfg),
             });
@@ -414,10 +414,6 @@ fn load_runs(dirs: &[PathBuf]) -> anyhow::Result<Vec<Evaluated>> {
         run.agent = label;
     }
     Ok(runs)
-}
-
-fn acts_over_codes(cfg: &TrainConfig) -> bool {
-    cfg.primitive_agent().is_none() && cfg.train.algo != config::Algorithm::Bc
 }
 
 fn read_eval(path: &Path) -> anyhow::Result<Value> {

@@ -36,27 +36,21 @@ pub fn read_metrics(run_dir: &Path) -> std::io::Result<Vec<Value>> {
     Ok(without_superseded(records))
 }
 
-/// Drops the lines each resume superseded. A resume line names the
-/// checkpoint's counters exactly; runs from before those lines show a resume
-/// only as counters that go back, and then the first line of the new sitting
-/// stands in for the checkpoint (at most one interval's lost lines stay).
+/// Drops the lines each resume superseded: those past the resume on either
+/// counter. A resume line names the checkpoint's counters exactly; runs from
+/// before those lines show a resume only as counters that go back, and then
+/// the first line of the new sitting stands in for the checkpoint (at most one
+/// interval's lost lines stay).
 pub fn without_superseded(records: Vec<Value>) -> Vec<Value> {
     let count = |r: &Value, key: &str| r.get(key).and_then(Value::as_u64).unwrap_or(0);
     let mut kept: Vec<Value> = Vec::with_capacity(records.len());
     for record in records {
         let (decisions, updates) = (count(&record, "macro_decisions"), count(&record, "updates"));
+        let past =
+            |r: &Value| count(r, "macro_decisions") > decisions || count(r, "updates") > updates;
         let marked = record.get("phase").and_then(Value::as_str) == Some(RESUMED_PHASE);
-        let went_back = kept.last().is_some_and(|last| {
-            count(last, "updates") > updates || count(last, "macro_decisions") > decisions
-        });
-        if marked {
-            kept.retain(|r| {
-                count(r, "macro_decisions") <= decisions && count(r, "updates") <= updates
-            });
-        } else if went_back {
-            kept.retain(|r| {
-                count(r, "macro_decisions") < decisions && count(r, "updates") < updates
-            });
+        if marked || kept.last().is_some_and(past) {
+            kept.retain(|r| !past(r));
         }
         kept.push(record);
     }
@@ -222,6 +216,13 @@ mod tests {
             decisions(&without_superseded(records)),
             [100, 200, 250, 350]
         );
+    }
+
+    #[test]
+    fn an_unlabelled_resume_in_the_warm_up_keeps_the_lines_before_it() {
+        // No updates yet: only the decisions go back.
+        let records = vec![line(100, 0), line(200, 0), line(300, 0), line(250, 0)];
+        assert_eq!(decisions(&without_superseded(records)), [100, 200, 250]);
     }
 
     #[test]
