@@ -93,6 +93,11 @@ pub enum Command {
         after_help = "Example:\n  himaq report runs/door-rlpd-l2-s1-... runs/door-rlpd-l2-s10-... --out reports/door\n\nRuns are grouped into agents by task, algorithm and levels; each needs `himaq eval` first."
     )]
     Report(ReportArgs),
+    /// Redraw a run's learning-curve plots (<run>/plots/) from its metrics.jsonl.
+    #[command(
+        after_help = "Example:\n  himaq plots results/hammer/1e6-ln-row4/maq-rlpd-s1\n\nThe learner draws them at each checkpoint; this redraws them after a run stopped between checkpoints, or one archived before its reader changed."
+    )]
+    Plots(PlotsArgs),
     /// Train the macro-action codebooks from demonstrations; writes a run folder.
     #[command(
         after_help = "Examples:\n  himaq pretrain --task door --levels 2 --seed 1\n  himaq pretrain --task door --levels 1 --seed 10 --out runs/maq-door-s10\n  himaq pretrain --task pen --set codebook.horizon=8 --set codebook.alpha=2"
@@ -338,6 +343,13 @@ pub struct ReportArgs {
     /// Where the tables and plots go (default: reports/report-<time>).
     #[arg(long)]
     pub out: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+pub struct PlotsArgs {
+    /// Run folders, each holding a metrics.jsonl.
+    #[arg(required = true)]
+    pub runs: Vec<PathBuf>,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]

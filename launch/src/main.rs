@@ -12,6 +12,7 @@ mod control_cmd;
 mod demos_cmd;
 mod doctor;
 mod eval_cmd;
+mod plots_cmd;
 mod pretrain_cmd;
 mod provenance;
 mod render_cmd;
@@ -39,6 +40,7 @@ fn main() -> std::process::ExitCode {
         cli::Command::Render(args) => render_cmd::run(&args),
         cli::Command::Study(command) => study_cmd::run(&command),
         cli::Command::Report(args) => report_cmd::run(&args),
+        cli::Command::Plots(args) => plots_cmd::run(&args),
     };
     match outcome {
         Ok(code) => code,
