@@ -347,7 +347,7 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<ExitCode> {
     }
     let table = Table::of(&groups);
     let mut md = table.markdown();
-    md += &papers_rows(&groups);
+    md += &papers_rows(groups.keys());
     md += &training_markdown(&groups);
     md += &per_run_markdown(&runs);
     std::fs::write(out.join("report.md"), &md)?;
@@ -595,45 +595,140 @@ impl Table {
     }
 }
 
-/// The published rows (normalised DTW_s, DTW_a, WD_s, WD_a, success) of the
-/// HiMAQ paper's door table for the agents of a report: HiMAQ's own rows and,
-/// as the paper reports them, MAQ's published ones (Guo et al.).
-const PAPER_DOOR_ROWS: [(&str, [f64; 5]); 8] = [
-    ("HiMAQ+RLPD", [0.83, 0.93, 0.76, 0.79, 0.96]),
-    ("HiMAQ+IQL", [0.87, 0.96, 0.77, 0.82, 0.95]),
-    ("HiMAQ+SAC", [0.83, 0.92, 0.75, 0.80, 0.60]),
-    ("MAQ+RLPD", [0.76, 0.91, 0.71, 0.76, 0.93]),
-    ("RLPD", [-0.06, 0.28, -0.14, 0.10, 0.96]),
-    ("SAC", [-0.39, -0.25, -0.28, -0.15, 0.43]),
-    ("IQL", [0.43, 0.61, 0.48, 0.50, 0.16]),
-    ("BC", [0.18, 0.42, 0.32, 0.41, 0.02]),
+/// The tasks of the paper's per-task rows, in their order there.
+const PAPER_TASKS: [&str; 4] = ["door", "hammer", "pen", "relocate"];
+
+/// One agent's published cells: per task (in `PAPER_TASKS` order) the
+/// normalised DTW_s, DTW_a, WD_s, WD_a and success at the final step, each as
+/// (mean, std over the paper's three seeds).
+type PaperCells = [[(f64, f64); 5]; 4];
+
+/// The HiMAQ paper's per-task rows, from its tables `table:rlpd_results`,
+/// `table:sac_results` and `table:iql_results`: HiMAQ's own and, as the paper
+/// quotes them, MAQ's (Guo et al.) and the baselines'. BC's row is the same in
+/// all three tables.
+#[rustfmt::skip]
+const PAPER_ROWS: [(&str, PaperCells); 10] = [
+    ("HiMAQ+RLPD", [
+        [(0.83, 0.07), (0.93, 0.01), (0.76, 0.04), (0.79, 0.03), (0.96, 0.10)], // door
+        [(0.67, 0.12), (0.94, 0.05), (0.79, 0.04), (0.88, 0.04), (0.62, 0.03)], // hammer
+        [(0.61, 0.11), (0.64, 0.08), (0.62, 0.06), (0.69, 0.08), (0.64, 0.06)], // pen
+        [(0.37, 0.07), (0.74, 0.01), (0.42, 0.07), (0.60, 0.05), (0.23, 0.05)], // relocate
+    ]),
+    ("HiMAQ+SAC", [
+        [(0.83, 0.03), (0.92, 0.02), (0.75, 0.03), (0.80, 0.02), (0.60, 0.29)], // door
+        [(0.64, 0.14), (0.92, 0.07), (0.67, 0.07), (0.82, 0.02), (0.00, 0.00)], // hammer
+        [(0.58, 0.12), (0.58, 0.05), (0.61, 0.10), (0.67, 0.10), (0.51, 0.04)], // pen
+        [(0.46, 0.07), (0.80, 0.05), (0.47, 0.08), (0.66, 0.05), (0.16, 0.08)], // relocate
+    ]),
+    ("HiMAQ+IQL", [
+        [(0.87, 0.08), (0.96, 0.01), (0.77, 0.05), (0.82, 0.03), (0.95, 0.04)], // door
+        [(0.68, 0.12), (0.94, 0.05), (0.73, 0.04), (0.87, 0.02), (0.87, 0.06)], // hammer
+        [(0.57, 0.11), (0.60, 0.06), (0.61, 0.10), (0.68, 0.11), (0.66, 0.02)], // pen
+        [(0.54, 0.10), (0.84, 0.04), (0.47, 0.05), (0.66, 0.02), (0.23, 0.05)], // relocate
+    ]),
+    ("MAQ+RLPD", [
+        [(0.76, 0.04), (0.91, 0.05), (0.71, 0.03), (0.76, 0.03), (0.93, 0.05)], // door
+        [(0.68, 0.17), (0.94, 0.07), (0.76, 0.04), (0.85, 0.03), (0.56, 0.37)], // hammer
+        [(0.54, 0.18), (0.59, 0.13), (0.59, 0.12), (0.66, 0.14), (0.42, 0.05)], // pen
+        [(0.27, 0.14), (0.69, 0.10), (0.38, 0.09), (0.55, 0.08), (0.17, 0.10)], // relocate
+    ]),
+    ("MAQ+SAC", [
+        [(0.80, 0.08), (0.91, 0.03), (0.71, 0.08), (0.77, 0.07), (0.56, 0.50)], // door
+        [(0.61, 0.21), (0.91, 0.10), (0.64, 0.12), (0.78, 0.11), (0.00, 0.00)], // hammer
+        [(0.58, 0.17), (0.58, 0.11), (0.61, 0.12), (0.67, 0.14), (0.41, 0.01)], // pen
+        [(0.25, 0.19), (0.66, 0.09), (0.40, 0.07), (0.61, 0.03), (0.14, 0.07)], // relocate
+    ]),
+    ("MAQ+IQL", [
+        [(0.84, 0.06), (0.95, 0.01), (0.75, 0.05), (0.81, 0.03), (0.93, 0.04)], // door
+        [(0.64, 0.17), (0.92, 0.06), (0.75, 0.03), (0.84, 0.02), (0.00, 0.00)], // hammer
+        [(0.55, 0.17), (0.58, 0.09), (0.59, 0.13), (0.66, 0.15), (0.42, 0.07)], // pen
+        [(0.52, 0.06), (0.82, 0.01), (0.47, 0.07), (0.65, 0.03), (0.20, 0.10)], // relocate
+    ]),
+    ("RLPD", [
+        [(-0.06, 0.04), (0.28, 0.08), (-0.14, 0.04), (0.10, 0.02), (0.96, 0.07)], // door
+        [(-0.03, 0.14), (0.37, 0.08), (-0.03, 0.08), (0.20, 0.03), (1.00, 0.00)], // hammer
+        [(0.48, 0.24), (0.40, 0.17), (0.49, 0.08), (0.44, 0.12), (0.62, 0.09)], // pen
+        [(0.03, 0.13), (0.32, 0.13), (0.02, 0.07), (0.20, 0.03), (0.14, 0.03)], // relocate
+    ]),
+    ("SAC", [
+        [(-0.39, 0.10), (-0.25, 0.04), (-0.28, 0.02), (-0.15, 0.02), (0.43, 0.23)], // door
+        [(-1.10, 0.35), (-0.33, 0.11), (-0.44, 0.09), (-0.19, 0.04), (0.01, 0.01)], // hammer
+        [(0.06, 0.20), (-0.34, 0.16), (0.29, 0.10), (0.22, 0.15), (0.32, 0.09)], // pen
+        [(-0.55, 0.20), (-0.10, 0.16), (-0.22, 0.06), (-0.05, 0.03), (0.00, 0.00)], // relocate
+    ]),
+    ("IQL", [
+        [(0.43, 0.06), (0.61, 0.04), (0.48, 0.05), (0.50, 0.02), (0.16, 0.06)], // door
+        [(-0.14, 0.34), (0.45, 0.20), (0.12, 0.13), (0.30, 0.10), (0.01, 0.01)], // hammer
+        [(0.34, 0.09), (0.51, 0.05), (0.54, 0.11), (0.63, 0.12), (0.40, 0.05)], // pen
+        [(0.20, 0.20), (0.51, 0.11), (0.36, 0.06), (0.50, 0.04), (0.00, 0.00)], // relocate
+    ]),
+    ("BC", [
+        [(0.18, 0.09), (0.42, 0.13), (0.32, 0.05), (0.41, 0.08), (0.02, 0.01)], // door
+        [(-0.16, 0.07), (0.47, 0.02), (0.11, 0.06), (0.30, 0.03), (0.00, 0.00)], // hammer
+        [(0.53, 0.13), (0.58, 0.05), (0.59, 0.12), (0.65, 0.14), (0.40, 0.03)], // pen
+        [(0.09, 0.14), (0.47, 0.15), (0.27, 0.15), (0.45, 0.12), (0.01, 0.02)], // relocate
+    ]),
+
 ];
 
-/// The paper's rows for the agents and tasks of this report (door only: the
-/// paper's per-task tables are known for door).
-fn papers_rows(groups: &BTreeMap<(String, String), Vec<&Evaluated>>) -> String {
-    let mut seen: Vec<&str> = Vec::new();
-    for (agent, task) in groups.keys() {
+/// The paper's rows for the agents and tasks of this report, and its Average
+/// row for an agent the report has on all four tasks: the mean over tasks and
+/// the pooled seed std sqrt(mean s_i^2), the paper's own aggregate (its
+/// `\\avgseed` macro) and the one this report's Average rows use.
+fn papers_rows<'a>(agents_and_tasks: impl Iterator<Item = &'a (String, String)>) -> String {
+    let mut tasks_of: BTreeMap<&str, Vec<&str>> = BTreeMap::new();
+    let mut expert_demos = false;
+    for (agent, task) in agents_and_tasks {
+        expert_demos |= task.contains(EXPERT_MARK);
         let base = agent.split(" (").next().unwrap_or(agent);
-        if task == "door" && !seen.contains(&base) {
-            seen.push(base);
+        let plain = task.split(" (").next().unwrap_or(task);
+        let tasks = tasks_of.entry(base).or_default();
+        if !tasks.contains(&plain) {
+            tasks.push(plain);
         }
     }
-    let rows: Vec<String> = PAPER_DOOR_ROWS
-        .iter()
-        .filter(|(agent, _)| seen.contains(agent))
-        .map(|(agent, v)| {
-            format!(
-                "| {agent} (paper) | door | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |\n",
-                v[0], v[1], v[2], v[3], v[4]
-            )
-        })
-        .collect();
+    let fmt = |cells: &[(f64, f64)]| -> String {
+        cells
+            .iter()
+            .map(|(mean, std)| format!(" {mean:.2} ± {std:.2} |"))
+            .collect()
+    };
+    let mut rows = String::new();
+    for (agent, cells) in &PAPER_ROWS {
+        let Some(tasks) = tasks_of.get(agent) else {
+            continue;
+        };
+        for (task, task_cells) in PAPER_TASKS.iter().zip(cells) {
+            if tasks.contains(task) {
+                rows += &format!("| {agent} (paper) | {task} |{}\n", fmt(task_cells));
+            }
+        }
+        if PAPER_TASKS.iter().all(|task| tasks.contains(task)) {
+            let average: Vec<(f64, f64)> = (0..5)
+                .map(|m| {
+                    let means: Vec<f64> = cells.iter().map(|task| task[m].0).collect();
+                    let stds: Vec<f64> = cells.iter().map(|task| task[m].1).collect();
+                    (
+                        means.iter().sum::<f64>() / means.len() as f64,
+                        pooled_std(&stds),
+                    )
+                })
+                .collect();
+            rows += &format!(
+                "| **{agent} (paper)** | **Average** (4 tasks) |{}\n",
+                fmt(&average)
+            );
+        }
+    }
     if rows.is_empty() {
         return String::new();
     }
-    let mut md = String::from("\nThe HiMAQ paper's rows for these agents (normalised scores; success at the final step; MAQ's rows as the paper quotes them from Guo et al.):\n\n| agent | task | DTW_s | DTW_a | WD_s | WD_a | success |\n| --- | --- | --- | --- | --- | --- | --- |\n");
-    md.extend(rows);
+    let mut md = String::from("\nThe HiMAQ paper's rows for these agents and tasks (normalised scores and success at the final step, each as mean ± std over its three seeds; MAQ's rows as the paper quotes them from Guo et al.):\n\n| agent | task | DTW_s | DTW_a | WD_s | WD_a | success |\n| --- | --- | --- | --- | --- | --- | --- |\n");
+    md += &rows;
+    if expert_demos {
+        md += &format!("\nThe paper scores every task against human demonstrations; on the tasks marked ({EXPERT_MARK}) above, this report's human-likeness scores are against expert ones, so there only success compares with the paper's.\n");
+    }
     md
 }
 
@@ -811,6 +906,54 @@ fn interpolate(curve: &[(f64, f64)], x: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn papers_rows_follow_the_report_s_agents_and_tasks() {
+        let keys = |pairs: &[(&str, &str)]| -> Vec<(String, String)> {
+            pairs
+                .iter()
+                .map(|(a, t)| (a.to_string(), t.to_string()))
+                .collect()
+        };
+        let door_only = keys(&[("HiMAQ+RLPD (LayerNorm critics)", "door"), ("BC", "door")]);
+        let md = papers_rows(door_only.iter());
+        assert!(
+            md.contains("| HiMAQ+RLPD (paper) | door | 0.83 ± 0.07 |"),
+            "{md}"
+        );
+        assert!(md.contains("| BC (paper) | door | 0.18 ± 0.09 |"), "{md}");
+        assert!(!md.contains("hammer") && !md.contains("Average") && !md.contains("only success"));
+
+        let all = keys(&[
+            ("HiMAQ+RLPD", "door"),
+            ("HiMAQ+RLPD", "hammer (expert demos)"),
+            ("HiMAQ+RLPD", "pen (expert demos)"),
+            ("HiMAQ+RLPD", "relocate (expert demos)"),
+        ]);
+        let md = papers_rows(all.iter());
+        assert!(
+            md.contains("| HiMAQ+RLPD (paper) | relocate | 0.37 ± 0.07 |"),
+            "{md}"
+        );
+        // The paper's Average: success (0.96 + 0.62 + 0.64 + 0.23) / 4 = 0.61,
+        // pooled std sqrt((0.10^2 + 0.03^2 + 0.06^2 + 0.05^2) / 4) = 0.07; its
+        // text quotes the same means for H = 9 (0.62, 0.81, 0.65, 0.74, 0.61).
+        assert!(
+            md.contains("| **HiMAQ+RLPD (paper)** | **Average** (4 tasks) |"),
+            "{md}"
+        );
+        assert!(
+            md.trim_end()
+                .lines()
+                .any(|l| l.contains("**Average**") && l.ends_with("| 0.61 ± 0.07 |")),
+            "{md}"
+        );
+        assert!(md.contains("only success compares"), "{md}");
+        assert!(!md.contains("| MAQ+RLPD (paper)"), "{md}");
+        assert!(
+            papers_rows(keys(&[("HiMAQ codebook, codes at random", "door")]).iter()).is_empty()
+        );
+    }
 
     #[test]
     fn budgets_read_short() {
