@@ -16,7 +16,7 @@ use himaq_learner::algos::bc;
 pub fn train(cfg: &TrainConfig, dir: &Path) -> anyhow::Result<ExitCode> {
     let task = cfg.run.task;
     let source = demos::locate(task, cfg.data.demos.as_deref())?;
-    let loaded = demos::load(&source, task)?;
+    let (loaded, _) = demos::load_one_origin(&source, task)?;
     let pretrained = himaq_common::codebook::pretrained_run(cfg)?;
     let (train_eps, test_eps) = himaq_learner::pretrain::read_split(pretrained, loaded.len())
         .with_context(|| format!("the demos in {}", source.path.display()))?;

@@ -87,9 +87,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     };
     let which = policy.as_ref().map_or(RANDOM_CODES, |(_, which)| *which);
     let source = demos::locate(task, args.demos.as_deref().or(cfg.data.demos.as_deref()))?;
-    let loaded = demos::load(&source, task)?;
-    let origin = demos::DemoOrigin::of_set(&loaded)
-        .map_err(|mixed| anyhow::anyhow!("{}: {mixed}", source.path.display()))?;
+    let (loaded, origin) = demos::load_one_origin(&source, task)?;
     let (train_eps, test_eps) = himaq_learner::pretrain::read_split(&pretrained, loaded.len())
         .with_context(|| format!("the demos in {}", source.path.display()))?;
     let as_trajectory = |d: &Demonstration| Trajectory {

@@ -29,7 +29,7 @@ pub fn pretrain_into(cfg: &PretrainConfig) -> anyhow::Result<PathBuf> {
     torch_runtime::set_threads(cfg.run.torch_threads);
     torch_runtime::apply_flush_denormals(cfg.run.flush_denormals);
     let source = demos::locate(task, cfg.data.demos.as_deref())?;
-    let loaded = demos::load(&source, task)?;
+    let (loaded, _) = demos::load_one_origin(&source, task)?;
     let name = run_dir::default_name(task.name(), "pretrain", cfg.codebook.levels, cfg.run.seed);
     let dir = run_dir::create(cfg.run.out.as_deref(), &name)?;
     std::fs::write(dir.join("config.toml"), config::to_toml(cfg))?;

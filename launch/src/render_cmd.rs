@@ -244,7 +244,7 @@ fn human_demos(
 ) -> anyhow::Result<(Vec<HumanDemo>, String)> {
     let task = cfg.run.task;
     let source = demos::locate(task, args.demos.as_deref().or(cfg.data.demos.as_deref()))?;
-    let loaded = demos::load(&source, task)?;
+    let (loaded, origin) = demos::load_one_origin(&source, task)?;
     let digest = himaq_common::digest::sha256_hex(
         &std::fs::read(&source.path)
             .with_context(|| format!("reading {}", source.path.display()))?,
@@ -267,8 +267,6 @@ fn human_demos(
             test.into_iter().take(count).collect()
         }
     };
-    let origin = demos::DemoOrigin::of_set(&loaded)
-        .map_err(|mixed| anyhow::anyhow!("{}: {mixed}", source.path.display()))?;
     let mut chosen = Vec::new();
     for episode in indices {
         let demo = &loaded[episode];

@@ -151,14 +151,14 @@ fn primitive_sac_agent(
     let task = cfg.run.task;
     let policy = primitive_policy(cfg, device);
     let (human, human_fraction) = if cfg.train.algo == Algorithm::Rlpd {
-        let (loaded, train, source) = train_split(cfg)?;
+        let split = train_split(cfg)?;
         let human = human_data::primitive_transitions(
-            &loaded,
-            &train,
+            &split.demos,
+            &split.train,
             (task.obs_dim(), task.act_dim()),
             Some(human_data::TANH_ACTION_LIMIT),
         )?;
-        log_primitive_transitions(&human, &train, &source);
+        log_primitive_transitions(&human, &split);
         (human, cfg.rlpd.human_fraction)
     } else {
         (Replay::with_actions(1, task.obs_dim(), task.act_dim()), 0.0)
@@ -184,10 +184,14 @@ fn primitive_iql_agent(
 ) -> anyhow::Result<(Replay, Box<dyn algos::Algorithm>)> {
     let task = cfg.run.task;
     let mut policy = primitive_policy(cfg, device);
-    let (loaded, train, source) = train_split(cfg)?;
-    let human =
-        human_data::primitive_transitions(&loaded, &train, (task.obs_dim(), task.act_dim()), None)?;
-    log_primitive_transitions(&human, &train, &source);
+    let split = train_split(cfg)?;
+    let human = human_data::primitive_transitions(
+        &split.demos,
+        &split.train,
+        (task.obs_dim(), task.act_dim()),
+        None,
+    )?;
+    log_primitive_transitions(&human, &split);
     let (shift, scale) =
         continuous_iql::state_moments(&human.states, task.obs_dim(), primitive.normalize_states);
     policy.set_input_moments(&shift, &scale);
@@ -206,43 +210,60 @@ fn primitive_policy(cfg: &TrainConfig, device: tch::Device) -> PolicyNet {
     policy
 }
 
-fn log_primitive_transitions(human: &Replay, train: &[usize], source: &demos::DemoSource) {
+fn log_primitive_transitions(human: &Replay, split: &TrainSplit) {
     tracing::info!(
-        "{} human one-step transitions from {} train demos of {}",
+        "{} {} one-step transitions from {} train demos of {}",
         human.len(),
-        train.len(),
-        source.path.display()
+        split.origin.label(),
+        split.train.len(),
+        split.source.path.display()
     );
 }
 
-/// The task's demos and the pretraining run's train split of them.
-fn train_split(
-    cfg: &TrainConfig,
-) -> anyhow::Result<(Vec<demos::Demonstration>, Vec<usize>, demos::DemoSource)> {
+/// The task's demos, who made them, and the pretraining run's train split.
+struct TrainSplit {
+    demos: Vec<demos::Demonstration>,
+    train: Vec<usize>,
+    source: demos::DemoSource,
+    origin: demos::DemoOrigin,
+}
+
+fn train_split(cfg: &TrainConfig) -> anyhow::Result<TrainSplit> {
     let pretrained = himaq_common::codebook::pretrained_run(cfg)?;
     let source = demos::locate(cfg.run.task, cfg.data.demos.as_deref())?;
-    let loaded = demos::load(&source, cfg.run.task)?;
-    let (train, _) = pretrain::read_split(pretrained, loaded.len())
+    let (demos, origin) = demos::load_one_origin(&source, cfg.run.task)?;
+    let (train, _) = pretrain::read_split(pretrained, demos.len())
         .with_context(|| format!("the demos in {}", source.path.display()))?;
-    Ok((loaded, train, source))
+    Ok(TrainSplit {
+        demos,
+        train,
+        source,
+        origin,
+    })
 }
 
 /// The train split of the pretraining run's demos, relabelled with policy codes.
 fn human_transitions(cfg: &TrainConfig, codebook: &MacroVqVae) -> anyhow::Result<Replay> {
-    let (loaded, train, source) = train_split(cfg)?;
+    let split = train_split(cfg)?;
     let semantics = match cfg.train.algo {
         Algorithm::Iql => cfg.iql.human_transitions,
         Algorithm::Rlpd | Algorithm::Sac | Algorithm::Bc => cfg.rlpd.human_transitions,
     };
-    let human = human_data::relabel(codebook, &loaded, &train, semantics, cfg.train.algo)?;
+    let human = human_data::relabel(
+        codebook,
+        &split.demos,
+        &split.train,
+        semantics,
+        cfg.train.algo,
+    )?;
     // Recorded expert rollouts fill the same replay half as people's demos;
     // the log says which the run learns from.
-    let origin = demos::DemoOrigin::of_set(&loaded).map_or("mixed-origin", |o| o.label());
     tracing::info!(
-        "{} {origin} macro transitions relabelled from {} train demos of {}",
+        "{} {} macro transitions relabelled from {} train demos of {}",
         human.len(),
-        train.len(),
-        source.path.display()
+        split.origin.label(),
+        split.train.len(),
+        split.source.path.display()
     );
     Ok(human)
 }

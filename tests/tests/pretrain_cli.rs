@@ -86,3 +86,29 @@ fn same_seed_same_codebooks() {
     assert_eq!(weights(&a), weights(&b), "same seed, different codebooks");
     assert_ne!(weights(&a), weights(&c));
 }
+
+#[test]
+fn a_set_mixing_human_and_policy_demos_is_refused_before_a_folder_is_made() {
+    use himaq_common::demos::{load_hand_dapg, write_hand_dapg, DemoOrigin};
+    use himaq_common::task::Task;
+    let tmp = tempfile::tempdir().unwrap();
+    let mut demos = load_hand_dapg(&door_demos(), Task::Door).unwrap();
+    demos[3].origin = DemoOrigin::ExpertPolicy {
+        policy: "DAPG door-v0.pickle, mean action".into(),
+    };
+    let mixed = tmp.path().join("door-v0_demos.pickle");
+    write_hand_dapg(&mixed, &demos).unwrap();
+    let out = tmp.path().join("run");
+    let (output, _, stderr) = run(binary("himaq")
+        .args(["pretrain", "--task", "door", "--epochs", "1", "--demos"])
+        .arg(&mixed)
+        .arg("--out")
+        .arg(&out));
+    assert!(!output.status.success());
+    assert!(stderr.contains(&mixed.display().to_string()), "{stderr}");
+    assert!(
+        stderr.contains("demo 3 is expert (DAPG policy) but demo 0 is human"),
+        "{stderr}"
+    );
+    assert!(!out.exists(), "a run folder was made for a refused set");
+}

@@ -126,6 +126,8 @@ pub enum DemoLoadError {
         field: String,
         message: String,
     },
+    #[error("{path}: {message}; a run learns from and is scored against one kind, so record or pick a set of one")]
+    MixedOrigins { path: PathBuf, message: String },
 }
 
 /// Loads every episode of a demo source for `task`.
@@ -135,6 +137,22 @@ pub fn load(source: &DemoSource, task: Task) -> Result<Vec<Demonstration>, DemoL
         DemoFormat::D4rlHdf5 => load_d4rl(&source.path, task),
         DemoFormat::Minari => load_minari(&source.path, task),
     }
+}
+
+/// Loads a source a run learns from or is scored against: every episode and
+/// the origin they share. A set mixing human and policy demonstrations is
+/// refused here, before anything trains on it, rather than when the run is
+/// evaluated: its human-likeness scores would measure neither.
+pub fn load_one_origin(
+    source: &DemoSource,
+    task: Task,
+) -> Result<(Vec<Demonstration>, DemoOrigin), DemoLoadError> {
+    let loaded = load(source, task)?;
+    let origin = DemoOrigin::of_set(&loaded).map_err(|message| DemoLoadError::MixedOrigins {
+        path: source.path.clone(),
+        message,
+    })?;
+    Ok((loaded, origin))
 }
 
 /// Checks one episode's shapes and values against the task.

@@ -44,6 +44,25 @@ fn policy_rollouts_keep_their_origin_and_unknown_sources_are_refused() {
     mixed[1].origin = DemoOrigin::Human;
     let err = DemoOrigin::of_set(&mixed).unwrap_err();
     assert!(err.contains("demo 1 is human"), "{err}");
+    let mixed_path = dir.path().join("mixed.pickle");
+    write_hand_dapg(&mixed_path, &mixed).unwrap();
+    let source = DemoSource {
+        path: mixed_path.clone(),
+        format: DemoFormat::HandDapgPickle,
+    };
+    let err = load_one_origin(&source, Task::Door)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains(&mixed_path.display().to_string()), "{err}");
+    assert!(
+        err.contains("demo 1 is human") && err.contains("one kind"),
+        "{err}"
+    );
+    let one_kind = DemoSource {
+        path,
+        format: DemoFormat::HandDapgPickle,
+    };
+    assert_eq!(load_one_origin(&one_kind, Task::Door).unwrap().1, origin);
 
     let episode = pickle::Value::Dict(vec![(
         pickle::Value::Str("source".into()),
