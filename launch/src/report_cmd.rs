@@ -63,6 +63,11 @@ struct Evaluated {
     agent: String,
     task: String,
     eval: Value,
+    /// Success at the final step of the run's latest policy (`himaq eval
+    /// --checkpoint latest`, `eval/latest.json`), where it was evaluated: beside
+    /// `eval`'s, which scores the policy the 10-episode rounds picked, it
+    /// shows what that choice changed.
+    latest_success: Option<f64>,
     training: Training,
     /// False for a codebook's random-codes evaluation: nothing was trained, so
     /// the run's learning curves are not its.
@@ -382,6 +387,7 @@ fn load_runs(dirs: &[PathBuf]) -> anyhow::Result<Vec<Evaluated>> {
                 agent: agent_name(&cfg),
                 task: task_label(cfg.run.task.name(), &eval),
                 eval,
+                latest_success: read_latest_success(dir)?,
                 training: Training::read(dir, !cfg.acts_with_primitive_actions()),
                 trained: true,
                 budget: Budget::of(&cfg),
@@ -403,6 +409,7 @@ fn load_runs(dirs: &[PathBuf]) -> anyhow::Result<Vec<Evaluated>> {
             agent: random_codes_name(&cfg),
             task: task_label(cfg.run.task.name(), &eval),
             eval,
+            latest_success: None,
             training: Training::default(),
             trained: false,
             budget: None,
@@ -420,6 +427,20 @@ fn read_eval(path: &Path) -> anyhow::Result<Value> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     serde_json::from_str(&text).with_context(|| format!("{} is not valid JSON", path.display()))
+}
+
+/// `eval/latest.json`'s success at the final step; none where the latest
+/// policy was not evaluated, an error naming the file where it is unreadable.
+fn read_latest_success(dir: &Path) -> anyhow::Result<Option<f64>> {
+    let path = dir.join("eval/latest.json");
+    if !path.is_file() {
+        return Ok(None);
+    }
+    let latest = read_eval(&path)?;
+    let success = latest["success_final"]
+        .as_f64()
+        .with_context(|| format!("{} has no number `success_final`", path.display()))?;
+    Ok(Some(success))
 }
 
 /// A task's name in the tables, marked where its scores are distances to
@@ -737,7 +758,7 @@ fn papers_rows<'a>(agents_and_tasks: impl Iterator<Item = &'a (String, String)>)
 /// how many runs' critics passed the bound their rewards allow and how many
 /// policies over codes ended collapsed.
 fn training_markdown(groups: &BTreeMap<(String, String), Vec<&Evaluated>>) -> String {
-    let mut md = String::from("\nDuring training (the evaluation rounds, success at the final step; Q past bound: runs whose batch mean |Q| exceeded max |macro reward| / (1 - gamma) at some point; collapsed: runs over codes whose policy's last logged entropy is below 1e-6 nats):\n\n| agent | task | seeds | peak round | last round | Q past bound | collapsed |\n| --- | --- | --- | --- | --- | --- | --- |\n");
+    let mut md = String::from("\nDuring training (the evaluation rounds, success at the final step; Q past bound: runs whose batch mean |Q| exceeded max |macro reward| / (1 - gamma) at some point; collapsed: runs over codes whose policy's last logged entropy is below 1e-6 nats; latest policy: the success of the policy at the end of training over the same final episodes, beside the table's of the policy the rounds picked):\n\n| agent | task | seeds | peak round | last round | Q past bound | collapsed | latest policy |\n| --- | --- | --- | --- | --- | --- | --- | --- |\n");
     for ((agent, task), members) in groups {
         if members.iter().all(|r| r.training.rounds == 0) {
             continue; // no evaluation rounds: behaviour cloning
@@ -755,16 +776,36 @@ fn training_markdown(groups: &BTreeMap<(String, String), Vec<&Evaluated>>) -> St
             "—".to_string()
         };
         md += &format!(
-            "| {agent} | {task} | {} | {peak:.2} ± {peak_std:.2} | {last:.2} ± {last_std:.2} | {past} of {} | {collapsed} |\n",
+            "| {agent} | {task} | {} | {peak:.2} ± {peak_std:.2} | {last:.2} ± {last_std:.2} | {past} of {} | {collapsed} | {} |\n",
             members.len(),
-            members.len()
+            members.len(),
+            latest_cell(members)
         );
     }
     md
 }
 
+/// The latest policies' success over an agent's seeds: mean ± std, with how
+/// many runs it covers where some were not evaluated so.
+fn latest_cell(members: &[&Evaluated]) -> String {
+    let latest: Vec<f64> = members.iter().filter_map(|r| r.latest_success).collect();
+    if latest.is_empty() {
+        return "—".to_string();
+    }
+    let (mean, std) = mean_std(&latest);
+    if latest.len() == members.len() {
+        format!("{mean:.2} ± {std:.2}")
+    } else {
+        format!(
+            "{mean:.2} ± {std:.2} ({} of {} runs)",
+            latest.len(),
+            members.len()
+        )
+    }
+}
+
 fn per_run_markdown(runs: &[Evaluated]) -> String {
-    let mut md = String::from("\nRaw distances, success under both rules and the D4RL score per run, and its evaluation rounds during training:\n\n| run | agent | task | seed | DTW_s | DTW_a | WD_s | WD_a | success | success (D4RL) | D4RL score | rounds | peak round | last round | Q past bound | entropy (last) |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
+    let mut md = String::from("\nRaw distances, success under both rules and the D4RL score per run, its evaluation rounds during training, and its latest policy's success at the final step:\n\n| run | agent | task | seed | DTW_s | DTW_a | WD_s | WD_a | success | success (D4RL) | D4RL score | rounds | peak round | last round | Q past bound | entropy (last) | latest policy |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
     for r in runs {
         let e = &r.eval;
         let raw = |k: &str| e[k]["raw"].as_f64().unwrap_or(f64::NAN);
@@ -778,7 +819,7 @@ fn per_run_markdown(runs: &[Evaluated]) -> String {
             }
         };
         md += &format!(
-            "| {} | {} | {} | {} | {:.1} | {:.1} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} | {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {:.1} | {:.1} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} | {} | {} | {} | {} | {} | {} |\n",
             r.dir
                 .file_name()
                 .map(|n| n.to_string_lossy().into_owned())
@@ -799,6 +840,8 @@ fn per_run_markdown(runs: &[Evaluated]) -> String {
             if t.q_past_bound { "yes" } else { "no" },
             t.last_entropy
                 .map_or("—".to_string(), |h| format!("{h:.1e}")),
+            r.latest_success
+                .map_or("—".to_string(), |s| format!("{s:.2}")),
         );
     }
     md
@@ -906,6 +949,36 @@ fn interpolate(curve: &[(f64, f64)], x: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_latest_policy_s_success_is_read_where_it_was_evaluated() {
+        let dir = tempfile::tempdir().unwrap();
+        assert_eq!(read_latest_success(dir.path()).unwrap(), None);
+        std::fs::create_dir_all(dir.path().join("eval")).unwrap();
+        let latest = dir.path().join("eval/latest.json");
+        std::fs::write(&latest, r#"{"success_final": 0.68, "success_d4rl": 0.7}"#).unwrap();
+        assert_eq!(read_latest_success(dir.path()).unwrap(), Some(0.68));
+        for corrupt in ["{\"success_fin", r#"{"success_final": "high"}"#] {
+            std::fs::write(&latest, corrupt).unwrap();
+            let err = format!("{:#}", read_latest_success(dir.path()).unwrap_err());
+            assert!(err.contains("latest.json"), "{err}");
+        }
+
+        let run = |latest_success| Evaluated {
+            dir: PathBuf::from("run"),
+            agent: "HiMAQ+RLPD".into(),
+            task: "door".into(),
+            eval: Value::Null,
+            latest_success,
+            training: Training::default(),
+            trained: true,
+            budget: None,
+        };
+        let (a, b, none) = (run(Some(0.5)), run(Some(0.7)), run(None));
+        assert_eq!(latest_cell(&[&a, &b]), "0.60 ± 0.14");
+        assert_eq!(latest_cell(&[&a, &none]), "0.50 ± 0.00 (1 of 2 runs)");
+        assert_eq!(latest_cell(&[&none]), "—");
+    }
 
     #[test]
     fn papers_rows_follow_the_report_s_agents_and_tasks() {

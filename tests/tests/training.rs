@@ -272,6 +272,16 @@ fn rlpd_learns_evaluates_stops_and_resumes() {
             && stdout.contains("95% bootstrap confidence interval"),
         "{stdout}"
     );
+    // The per-run row ends with the latest policy's success, beside the best's.
+    let run_name = out.file_name().unwrap().to_string_lossy().into_owned();
+    let latest_cell = format!("| {:.2} |", latest["success_final"].as_f64().unwrap());
+    assert!(
+        stdout
+            .lines()
+            .any(|l| l.starts_with(&format!("| {run_name} | HiMAQ+RLPD"))
+                && l.ends_with(&latest_cell)),
+        "{stdout}"
+    );
     for file in [
         "report.md",
         "report.csv",
