@@ -696,7 +696,7 @@ const PAPER_ROWS: [(&str, PaperCells); 10] = [
 /// The paper's rows for the agents and tasks of this report, and its Average
 /// row for an agent the report has on all four tasks: the mean over tasks and
 /// the pooled seed std sqrt(mean s_i^2), the paper's own aggregate (its
-/// `\\avgseed` macro) and the one this report's Average rows use.
+/// `avgseed` macro) and the one this report's Average rows use.
 fn papers_rows<'a>(agents_and_tasks: impl Iterator<Item = &'a (String, String)>) -> String {
     let mut tasks_of: BTreeMap<&str, Vec<&str>> = BTreeMap::new();
     let mut expert_demos = false;
@@ -726,19 +726,9 @@ fn papers_rows<'a>(agents_and_tasks: impl Iterator<Item = &'a (String, String)>)
             }
         }
         if PAPER_TASKS.iter().all(|task| tasks.contains(task)) {
-            let average: Vec<(f64, f64)> = (0..5)
-                .map(|m| {
-                    let means: Vec<f64> = cells.iter().map(|task| task[m].0).collect();
-                    let stds: Vec<f64> = cells.iter().map(|task| task[m].1).collect();
-                    (
-                        means.iter().sum::<f64>() / means.len() as f64,
-                        pooled_std(&stds),
-                    )
-                })
-                .collect();
             rows += &format!(
                 "| **{agent} (paper)** | **Average** (4 tasks) |{}\n",
-                fmt(&average)
+                fmt(&paper_average(cells))
             );
         }
     }
@@ -751,6 +741,20 @@ fn papers_rows<'a>(agents_and_tasks: impl Iterator<Item = &'a (String, String)>)
         md += &format!("\nThe paper scores every task against human demonstrations; on the tasks marked ({EXPERT_MARK}) above, this report's human-likeness scores are against expert ones, so there only success compares with the paper's.\n");
     }
     md
+}
+
+/// Per metric, the mean of the paper's four task means and their pooled std.
+fn paper_average(cells: &PaperCells) -> Vec<(f64, f64)> {
+    (0..5)
+        .map(|m| {
+            let means: Vec<f64> = cells.iter().map(|task| task[m].0).collect();
+            let stds: Vec<f64> = cells.iter().map(|task| task[m].1).collect();
+            (
+                means.iter().sum::<f64>() / means.len() as f64,
+                pooled_std(&stds),
+            )
+        })
+        .collect()
 }
 
 /// The evaluation rounds during training: the peak and the last round's success
