@@ -33,7 +33,7 @@ fn redraw(run_dir: &Path) -> anyhow::Result<usize> {
         "{} holds no metrics lines (nothing to plot); the plots are left as they were",
         metrics.display()
     );
-    himaq_learner::curves::write(run_dir)
+    himaq_learner::curves::draw(run_dir, &records)
         .with_context(|| format!("cannot write {}", run_dir.join("plots").display()))?;
     Ok(records.len())
 }

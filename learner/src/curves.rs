@@ -57,26 +57,31 @@ pub fn without_superseded(records: Vec<Value>) -> Vec<Value> {
     kept
 }
 
-/// Writes `plots/{return,success,losses,policy,values}.svg`: episodes against
-/// macro decisions; losses, the policy's entropy and values against gradient
-/// updates, which also count IQL's offline stage (no decisions yet).
+/// Draws the run's plots from its `metrics.jsonl` ([`read_metrics`], [`draw`]).
 pub fn write(run_dir: &Path) -> std::io::Result<()> {
-    let records = read_metrics(run_dir)?;
+    draw(run_dir, &read_metrics(run_dir)?)
+}
+
+/// Writes `plots/{return,success,losses,policy,values}.svg` from metrics lines
+/// already read: episodes against macro decisions; losses, the policy's
+/// entropy and values against gradient updates, which also count IQL's
+/// offline stage (no decisions yet).
+pub fn draw(run_dir: &Path, records: &[Value]) -> std::io::Result<()> {
     let dir = run_dir.join("plots");
     std::fs::create_dir_all(&dir)?;
     let named = |name: &str, key: &str| Series {
         name: name.to_string(),
-        points: series(&records, key),
+        points: series(records, key),
         ..Default::default()
     };
     let per_update = |name: &str, key: &str| Series {
         name: name.to_string(),
-        points: series_against(&records, "updates", key),
+        points: series_against(records, "updates", key),
         ..Default::default()
     };
     let negated = |name: &str, key: &str| Series {
         name: name.to_string(),
-        points: series_against(&records, "updates", key)
+        points: series_against(records, "updates", key)
             .into_iter()
             .map(|(x, y)| (x, -y))
             .collect(),
